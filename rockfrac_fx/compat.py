@@ -1,0 +1,166 @@
+"""Every DOLFINx-version-specific call of rockfrac_fx, in one place.
+
+Targets DOLFINx 0.9 (Debian 13). Where 0.10 differs the comment says how, so an upgrade edits only
+this module.
+"""
+
+from __future__ import annotations
+
+import basix.ufl
+import dolfinx
+import dolfinx.fem.petsc
+import numpy as np
+import ufl
+from dolfinx import fem, mesh
+from mpi4py import MPI
+from petsc4py import PETSc
+
+DOLFINX_VERSION = dolfinx.__version__
+
+
+def vector_space(domain: mesh.Mesh, degree: int = 1) -> fem.FunctionSpace:
+    """Continuous Lagrange space for a displacement field (value shape (gdim,))."""
+    return fem.functionspace(domain, ("Lagrange", degree, (domain.geometry.dim,)))
+
+
+def dg0_space(domain: mesh.Mesh, shape: tuple[int, ...] = ()) -> fem.FunctionSpace:
+    """Piecewise-constant space (one value, or `shape` values, per cell)."""
+    return fem.functionspace(domain, ("DG", 0, shape) if shape else ("DG", 0))
+
+
+def interpolation_points(space: fem.FunctionSpace) -> np.ndarray:
+    """Reference points to evaluate an Expression at for interpolation into `space`."""
+    return space.element.interpolation_points()  # 0.10: property, no call
+
+
+def expression(expr: ufl.core.expr.Expr, space: fem.FunctionSpace) -> fem.Expression:
+    """Compiled expression evaluated at the interpolation points of `space`."""
+    return fem.Expression(expr, interpolation_points(space))
+
+
+def quadrature_space(domain: mesh.Mesh, degree: int, shape: tuple[int, ...] = ()) -> fem.FunctionSpace:
+    """Quadrature-point space of the given degree (for fields living at quadrature points)."""
+    el = basix.ufl.quadrature_element(domain.basix_cell(), value_shape=shape, degree=degree)
+    return fem.functionspace(domain, el)
+
+
+def form(expr: ufl.Form) -> fem.Form:
+    return fem.form(expr)
+
+
+def create_matrix(a: fem.Form) -> PETSc.Mat:
+    return dolfinx.fem.petsc.create_matrix(a)
+
+
+def create_vector(L: fem.Form) -> PETSc.Vec:
+    return dolfinx.fem.petsc.create_vector(L)  # 0.10: takes the function space
+
+
+def assemble_matrix(A: PETSc.Mat, a: fem.Form, bcs: list[fem.DirichletBC]) -> None:
+    """Assemble `a` into A with Dirichlet rows/columns set to identity."""
+    A.zeroEntries()
+    dolfinx.fem.petsc.assemble_matrix(A, a, bcs=bcs)
+    A.assemble()
+
+
+def assemble_residual(
+    b: PETSc.Vec, L: fem.Form, a: fem.Form, bcs: list[fem.DirichletBC], x: PETSc.Vec
+) -> None:
+    """Assemble the Newton residual F(x) into b with the Dirichlet rows equal to x - g (scaled -1)."""
+    with b.localForm() as b_local:
+        b_local.set(0.0)
+    dolfinx.fem.petsc.assemble_vector(b, L)
+    dolfinx.fem.petsc.apply_lifting(b, [a], bcs=[bcs], x0=[x], alpha=-1.0)
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    dolfinx.fem.petsc.set_bc(b, bcs, x, -1.0)
+
+
+def assemble_scalar(M: fem.Form, comm: MPI.Comm) -> float:
+    """Global value of an assembled scalar form (summed over ranks)."""
+    return comm.allreduce(fem.assemble_scalar(M), op=MPI.SUM)
+
+
+def petsc_vec(u: fem.Function) -> PETSc.Vec:
+    return u.x.petsc_vec
+
+
+def dirichlet_bc(value, dofs: np.ndarray, space: fem.FunctionSpace | None = None) -> fem.DirichletBC:
+    """Dirichlet condition on `dofs`: a Function, or a Constant/array on a (sub)space."""
+    if space is None:
+        return fem.dirichletbc(value, dofs)
+    return fem.dirichletbc(value, dofs, space)
+
+
+def locate_dofs_topological(space, dim: int, entities: np.ndarray) -> np.ndarray:
+    return fem.locate_dofs_topological(space, dim, entities)
+
+
+def owned_cells(domain: mesh.Mesh) -> int:
+    """Number of cells this rank owns (ghosts excluded)."""
+    return domain.topology.index_map(domain.topology.dim).size_local
+
+
+def original_cell_index(domain: mesh.Mesh) -> np.ndarray:
+    """Input (original) index of every local cell, owned then ghost: rank-independent cell keys."""
+    return np.asarray(domain.topology.original_cell_index, dtype=np.int64)
+
+
+def cell_vertex_coordinates(domain: mesh.Mesh) -> np.ndarray:
+    """(num_local_cells, 4, 3) coordinates of each tetrahedron's vertices (P1 geometry)."""
+    x = domain.geometry.x
+    dofmap = domain.geometry.dofmap
+    return x[dofmap]
+
+
+def create_mesh(comm: MPI.Comm, cells: np.ndarray, points: np.ndarray) -> mesh.Mesh:
+    """Distributed P1 tetrahedral mesh from global arrays given on rank 0 (other ranks may pass empty)."""
+    element = basix.ufl.element("Lagrange", "tetrahedron", 1, shape=(3,))
+    domain = ufl.Mesh(element)
+    return mesh.create_mesh(comm, cells, points, domain)
+
+
+def model_to_mesh(model, comm: MPI.Comm, rank: int = 0, gdim: int = 3):
+    """(mesh, cell_tags, facet_tags) from a gmsh model on `rank`."""
+    from dolfinx.io import gmshio  # 0.10: dolfinx.io.gmsh, returns a MeshData
+
+    domain, cell_tags, facet_tags = gmshio.model_to_mesh(model, comm, rank, gdim=gdim)
+    return domain, cell_tags, facet_tags
+
+
+def vtx_writer(comm: MPI.Comm, filename: str, functions: list[fem.Function]):
+    """ADIOS2 VTX writer for a P1/DG0 time series (ParaView opens the .bp directory)."""
+    from dolfinx.io import VTXWriter
+
+    return VTXWriter(comm, filename, functions, engine="BP4")
+
+
+def xdmf_file(comm: MPI.Comm, filename: str, mode: str = "w"):
+    from dolfinx.io import XDMFFile
+
+    return XDMFFile(comm, filename, mode)
+
+
+def rigid_body_modes(space: fem.FunctionSpace) -> PETSc.NullSpace:
+    """The six rigid-body modes of a 3D P1 vector space, orthonormalised: GAMG's near-nullspace."""
+    from dolfinx import la
+
+    index_map, bs = space.dofmap.index_map, space.dofmap.index_map_bs
+    basis = [la.vector(index_map, bs=bs, dtype=PETSc.ScalarType) for _ in range(6)]
+    b = [v.array for v in basis]
+    dofs = [space.sub(i).dofmap.list.flatten() for i in range(3)]
+    for i in range(3):
+        b[i][dofs[i]] = 1.0
+    x = space.tabulate_dof_coordinates()
+    nodes = space.dofmap.list.flatten()
+    x0, x1, x2 = x[nodes, 0], x[nodes, 1], x[nodes, 2]
+    b[3][dofs[0]], b[3][dofs[1]] = -x1, x0
+    b[4][dofs[0]], b[4][dofs[2]] = x2, -x0
+    b[5][dofs[2]], b[5][dofs[1]] = x1, -x2
+    la.orthonormalize(basis)
+    n_owned = bs * index_map.size_local
+    vecs = []
+    for v in b:  # copy: the PETSc vectors must not borrow memory of the temporary DOLFINx vectors
+        vec = PETSc.Vec().createMPI((n_owned, PETSc.DETERMINE), bsize=bs, comm=space.mesh.comm)
+        vec.array[:] = v[:n_owned]
+        vecs.append(vec)
+    return PETSc.NullSpace().create(vectors=vecs)

@@ -1,0 +1,161 @@
+"""A thin, explicit SNES wrapper for F(u) = 0 on a DOLFINx Function.
+
+Callbacks have DOLFINx 0.10's `NonlinearProblem` shape (`F(snes, x, b)`, `J(snes, x, A, P)`), each
+problem has its own PETSc options prefix, and the Jacobian defaults to `ufl.derivative` of the residual
+(the consistent tangent). Linear solvers:
+
+- ``"lu"``: MUMPS direct solve, robust for indefinite softening tangents and small meshes;
+- ``"cg"``: CG + GAMG with the rigid-body near-nullspace, for symmetric positive definite tangents;
+- ``"gmres"``: GMRES + GAMG, for the indefinite tangents past the peak of a softening law.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import ufl
+from dolfinx import fem
+from petsc4py import PETSc
+
+from rockfrac_fx import compat
+
+LINEAR_SOLVERS = ("lu", "cg", "gmres")
+_prefix_counter = itertools.count()
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Newton and linear-solver settings: every one trades speed for accuracy or robustness."""
+
+    linear_solver: str = "lu"
+    rtol: float = 1e-9          # Newton relative residual tolerance
+    atol: float = 1e-10         # Newton absolute residual tolerance (residual units: force)
+    stol: float = 0.0           # step tolerance (0: off, so convergence is decided by the residual)
+    max_iterations: int = 30
+    ksp_rtol: float = 1e-10
+    line_search: str = "bt"     # PETSc SNES line search: bt, basic, l2, cp
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    converged: bool
+    reason: int                  # PETSc SNESConvergedReason (> 0 converged)
+    iterations: int
+    linear_iterations: int
+    ksp_reason: int
+    residual_norm: float
+
+    @property
+    def reason_name(self) -> str:
+        return _reason_name(PETSc.SNES.ConvergedReason, self.reason)
+
+    @property
+    def ksp_reason_name(self) -> str:
+        return _reason_name(PETSc.KSP.ConvergedReason, self.ksp_reason)
+
+
+def _reason_name(enum, value: int) -> str:
+    for name in dir(enum):
+        if not name.startswith("_") and getattr(enum, name) == value:
+            return name
+    return str(value)
+
+
+class NewtonSolver:
+    """Newton/SNES for residual `F` (a UFL form linear in the test function) in the unknown `u`."""
+
+    def __init__(
+        self,
+        F: ufl.Form,
+        u: fem.Function,
+        bcs: list[fem.DirichletBC],
+        options: SolverOptions | None = None,
+        J: ufl.Form | None = None,
+        prefix: str | None = None,
+    ):
+        self.u = u
+        self.bcs = bcs
+        self.options = options or SolverOptions()
+        if self.options.linear_solver not in LINEAR_SOLVERS:
+            raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {self.options.linear_solver!r}")
+        if J is None:
+            J = ufl.derivative(F, u, ufl.TrialFunction(u.function_space))
+        self.L = compat.form(F)
+        self.a = compat.form(J)
+        self.A = compat.create_matrix(self.a)
+        self.b = compat.create_vector(self.L)
+        self.x = compat.petsc_vec(u).duplicate()
+        self.prefix = prefix or f"rockfrac_{next(_prefix_counter)}_"
+        if self.options.linear_solver != "lu":
+            self.A.setNearNullSpace(compat.rigid_body_modes(u.function_space))
+        self.snes = self._create_snes()
+
+    def _create_snes(self) -> PETSc.SNES:
+        o = self.options
+        comm = self.u.function_space.mesh.comm
+        snes = PETSc.SNES().create(comm)
+        snes.setOptionsPrefix(self.prefix)
+        opts = PETSc.Options()
+        settings = {
+            "snes_type": "newtonls",
+            "snes_linesearch_type": o.line_search,
+            "snes_rtol": o.rtol,
+            "snes_atol": o.atol,
+            "snes_stol": o.stol,
+            "snes_max_it": o.max_iterations,
+            "snes_error_if_not_converged": False,
+            "ksp_rtol": o.ksp_rtol,
+            "ksp_atol": 1e-14,
+            "ksp_max_it": 1000,
+            "ksp_error_if_not_converged": False,
+        }
+        if o.linear_solver == "lu":
+            settings |= {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+        else:
+            settings |= {"ksp_type": o.linear_solver, "pc_type": "gamg", "mg_levels_ksp_type": "chebyshev",
+                         "mg_levels_pc_type": "jacobi", "pc_gamg_coarse_eq_limit": 1000}
+            if o.linear_solver == "gmres":
+                settings |= {"ksp_gmres_restart": 200}
+        for key, value in settings.items():
+            opts.setValue(self.prefix + key, value)
+        snes.setFunction(self._residual, self.b)
+        snes.setJacobian(self._jacobian, self.A, self.A)
+        snes.setFromOptions()
+        snes.getKSP().setFromOptions()
+        return snes
+
+    def _residual(self, snes: PETSc.SNES, x: PETSc.Vec, b: PETSc.Vec) -> None:
+        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        x.copy(compat.petsc_vec(self.u))
+        self.u.x.scatter_forward()
+        compat.assemble_residual(b, self.L, self.a, self.bcs, x)
+
+    def _jacobian(self, snes: PETSc.SNES, x: PETSc.Vec, A: PETSc.Mat, P: PETSc.Mat) -> None:
+        compat.assemble_matrix(A, self.a, self.bcs)
+
+    def solve(self) -> SolveResult:
+        """Newton from the current `u`; on return `u` holds the last iterate (converged or not)."""
+        compat.petsc_vec(self.u).copy(self.x)
+        self.snes.solve(None, self.x)
+        self.x.copy(compat.petsc_vec(self.u))
+        self.u.x.scatter_forward()
+        ksp = self.snes.getKSP()
+        return SolveResult(
+            converged=self.snes.getConvergedReason() > 0,
+            reason=int(self.snes.getConvergedReason()),
+            iterations=int(self.snes.getIterationNumber()),
+            linear_iterations=int(self.snes.getLinearSolveIterations()),
+            ksp_reason=int(ksp.getConvergedReason()),
+            residual_norm=float(self.snes.getFunctionNorm()),
+        )
+
+    def residual_norm(self) -> float:
+        """‖F(u)‖ at the current `u` (Dirichlet rows included)."""
+        x = compat.petsc_vec(self.u)
+        self._residual(self.snes, x, self.b)
+        return float(self.b.norm())
+
+    def destroy(self) -> None:
+        for obj in (self.snes, self.A, self.b, self.x):
+            obj.destroy()
