@@ -19,6 +19,7 @@ from dolfinx import fem
 from petsc4py import PETSc
 
 from rockfrac_fx import compat
+from rockfrac_fx.validate import check_choice
 
 LINEAR_SOLVERS = ("lu", "cg", "gmres")
 _prefix_counter = itertools.count()
@@ -77,8 +78,7 @@ class NewtonSolver:
         self.u = u
         self.bcs = bcs
         self.options = options or SolverOptions()
-        if self.options.linear_solver not in LINEAR_SOLVERS:
-            raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {self.options.linear_solver!r}")
+        check_choice("linear_solver", self.options.linear_solver, LINEAR_SOLVERS)
         if J is None:
             J = ufl.derivative(F, u, ufl.TrialFunction(u.function_space))
         self.L = compat.form(F)
@@ -105,16 +105,16 @@ class NewtonSolver:
             "snes_stol": o.stol,
             "snes_max_it": o.max_iterations,
             "snes_error_if_not_converged": False,
-            "ksp_rtol": o.ksp_rtol,
-            "ksp_atol": 1e-14,
-            "ksp_max_it": 1000,
             "ksp_error_if_not_converged": False,
         }
         if o.linear_solver == "lu":
             settings |= {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
         else:
-            settings |= {"ksp_type": o.linear_solver, "pc_type": "gamg", "mg_levels_ksp_type": "chebyshev",
-                         "mg_levels_pc_type": "jacobi", "pc_gamg_coarse_eq_limit": 1000}
+            settings |= {
+                "ksp_type": o.linear_solver, "ksp_rtol": o.ksp_rtol, "ksp_atol": 0.0, "ksp_max_it": 2000,
+                "ksp_norm_type": "unpreconditioned", "pc_type": "gamg", "mg_levels_ksp_type": "chebyshev",
+                "mg_levels_pc_type": "jacobi", "pc_gamg_coarse_eq_limit": 1000,
+            }
             if o.linear_solver == "gmres":
                 settings |= {"ksp_gmres_restart": 200}
         for key, value in settings.items():

@@ -63,7 +63,7 @@ class StepperOptions:
     growth: float = 1.5              # factor applied after an easy step
     easy_iterations: int = 4         # Newton iterations at or below which a step counts as easy
     max_post_step_passes: int = 10   # bound on re-solves at one load after cutting cells
-    accept_at_min_step: bool = True  # at min_step, accept a converged state `accept` rejects (flagged unstable)
+    accept_at_min_step: bool = True  # at min_step, accept a state `accept` rejects (flagged unstable)
 
 
 @dataclass

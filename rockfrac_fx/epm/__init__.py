@@ -1,0 +1,1 @@
+"""Element partition method: flaw geometry, cut tetrahedra, contact on partition faces."""

@@ -1,0 +1,1 @@
+"""Constitutive laws as pure functions from UFL strain (and state) to UFL stress."""

@@ -1,0 +1,109 @@
+"""Virtual multidimensional internal bonds (VMIB): stress as a sphere integral over bond directions.
+
+Paper eqs. (1)-(3), in the form of DESIGN.md §3. For a bond direction ξ and small strain ε:
+
+    ε_n = ξ·ε·ξ                       normal bond strain
+    γ   = ε·ξ − ε_n ξ                 shear strain vector (|γ|² = ξ·εᵀε·ξ − ε_n²)
+    κ   = ((|ε_n|/ε_b)^n + (|γ|²/ε_b²)^n)^(1/n)      equivalent normalised bond stretch
+    f   = exp(−c κ^n)                 bond evolution function (paper eq. 2 as written)
+    σ   = Σ_i w_i f_i [k ε_n ξ⊗ξ + r sym(ξ⊗γ)]        fixed sphere rule, one ξ per ± pair
+    k   = 3E/(4π(1−2ν)),   r = 3E(1−4ν)/(4π(1+ν)(1−2ν))
+
+ε_b = ε_t when ε_n ≥ 0 and ε_c otherwise. Bonds do not heal: with a history κ_max (one value per
+direction) f uses max(κ, κ_max). A single bond peaks at κ = (c n)^(−1/n).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import ufl
+
+from rockfrac_fx.sphere import SphereRule
+
+
+@dataclass(frozen=True)
+class VMIBParameters:
+    """Macro constants and bond-law shape. Defaults: the paper's Table 1 (ε_c is our choice: 10 ε_t)."""
+
+    E: float = 30.5e9            # Young's modulus [Pa]
+    nu: float = 0.20             # Poisson's ratio [-]
+    eps_t: float = 0.105e-3      # bond strain scale in tension [-]
+    eps_c: float = 1.05e-3       # bond strain scale in compression [-] (not given in the paper)
+    c: float = 0.15              # shape coefficient of f
+    n: float = 4.0               # shape exponent of f
+    allow_high_poisson: bool = False   # ν ≥ 0.25 makes r ≤ 0: the damaged secant can become indefinite
+
+    def check(self) -> None:
+        """Raise ValueError naming the first parameter outside its allowed range."""
+        from rockfrac_fx.validate import check_finite_range
+
+        check_finite_range("E", self.E, low=0.0, low_open=True)
+        nu_max = 0.5 if self.allow_high_poisson else 0.25
+        check_finite_range("nu", self.nu, low=0.0, high=nu_max, high_open=True,
+                           hint="" if self.allow_high_poisson else
+                           " (VMIB: r = 0 at 0.25 and the damaged tangent turns indefinite above; "
+                           "pass allow_high_poisson / --allow-high-poisson to accept that)")
+        for name in ("eps_t", "eps_c", "c", "n"):
+            check_finite_range(name, getattr(self, name), low=0.0, low_open=True)
+
+
+def bond_stiffness(E, nu) -> tuple:
+    """Normal and shear bond stiffness (k, r) from E and ν (paper eq. 3); numbers or UFL."""
+    k = 3 * E / (4 * math.pi * (1 - 2 * nu))
+    r = 3 * E * (1 - 4 * nu) / (4 * math.pi * (1 + nu) * (1 - 2 * nu))
+    return k, r
+
+
+def peak_stretch(c: float, n: float) -> float:
+    """Normalised stretch κ at which a single bond's force k ε f(ε) peaks: (c n)^(−1/n)."""
+    return (c * n) ** (-1.0 / n)
+
+
+def bond_kinematics(eps, xi: np.ndarray):
+    """(ε_n, γ) of direction ξ for the UFL strain ε."""
+    x = ufl.as_vector([float(v) for v in xi])
+    eps_x = ufl.dot(eps, x)
+    eps_n = ufl.dot(x, eps_x)
+    return eps_n, eps_x - eps_n * x
+
+
+def bond_stretch(eps_n, gamma, eps_t, eps_c, n):
+    """Equivalent normalised stretch κ of one bond (UFL)."""
+    eps_b = ufl.conditional(ufl.ge(eps_n, 0.0), eps_t, eps_c)
+    normal = (abs(eps_n) / eps_b) ** n
+    shear = (ufl.dot(gamma, gamma) / eps_b**2) ** n   # |γ|² as a dot product: never negative
+    return (normal + shear) ** (1.0 / n)
+
+
+def stretches(eps, rule: SphereRule, eps_t, eps_c, n) -> ufl.core.expr.Expr:
+    """UFL vector of κ for every direction of the rule (what the history stores)."""
+    values = []
+    for xi in rule.directions:
+        eps_n, gamma = bond_kinematics(eps, xi)
+        values.append(bond_stretch(eps_n, gamma, eps_t, eps_c, n))
+    return ufl.as_vector(values)
+
+
+def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, history=None, linear: bool = False):
+    """VMIB stress for the UFL strain `eps`.
+
+    history: UFL vector of κ_max per direction (None: reversible, f from the current strain).
+    linear:  f = 1 (the linear limit, which must reproduce isotropic elasticity exactly).
+    """
+    k, r = bond_stiffness(E, nu)
+    sigma = 0
+    for i, (xi, w) in enumerate(zip(rule.directions, rule.weights, strict=True)):
+        x = ufl.as_vector([float(v) for v in xi])
+        eps_n, gamma = bond_kinematics(eps, xi)
+        bond = k * eps_n * ufl.outer(x, x) + r * ufl.sym(ufl.outer(x, gamma))
+        if linear:
+            sigma = sigma + float(w) * bond
+            continue
+        kappa = bond_stretch(eps_n, gamma, eps_t, eps_c, n)
+        if history is not None:
+            kappa = ufl.max_value(kappa, history[i])
+        sigma = sigma + float(w) * ufl.exp(-c * kappa**n) * bond
+    return sigma

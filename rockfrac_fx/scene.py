@@ -1,0 +1,110 @@
+"""A scene: mesh, material law, boundary conditions and the extra terms the physics needs.
+
+The scene builds the residual F(u; v) = ∫ σ(ε(u)) : ε(v) dx + Σ terms, its consistent tangent, the
+Dirichlet conditions following the load fraction, and the step hooks (history, cutting). It holds
+only what the scene asks for: no contact terms without cut cells, no history for reversible laws.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol
+
+import ufl
+from dolfinx import fem, mesh
+
+from rockfrac_fx import compat
+from rockfrac_fx.loading import BoundaryConditions, Displacement, Fixed
+from rockfrac_fx.materials.elastic import strain
+from rockfrac_fx.solver import NewtonSolver, SolverOptions
+from rockfrac_fx.stepping import NoHooks, StepHooks
+
+# P1 strains are constant per cell: one quadrature point integrates every bulk term exactly.
+CELL_QUADRATURE = {"quadrature_degree": 1}
+
+
+class Law(Protocol):
+    """A constitutive law bound to a mesh: UFL stress of the strain, plus its history hooks."""
+
+    name: str
+
+    def build(self, domain: mesh.Mesh, eps: ufl.core.expr.Expr) -> tuple[ufl.core.expr.Expr, StepHooks]:
+        """(σ(ε), hooks) for the strain expression `eps` of the scene's displacement."""
+
+
+class Term(Protocol):
+    """An additional residual contribution (contact on partition faces, fluid pressure, ...)."""
+
+    def residual(self, u: fem.Function, v: ufl.Argument) -> ufl.Form | None:
+        """The UFL residual contribution, or None when the term is inactive in this scene."""
+
+
+class Scene:
+    """Residual, tangent, boundary conditions and hooks for one quasi-static problem."""
+
+    def __init__(
+        self,
+        domain: mesh.Mesh,
+        law: Law,
+        fixed: list[Fixed],
+        driven: list[Displacement],
+        terms: list[Term] | None = None,
+        solver_options: SolverOptions | None = None,
+        hooks: list[StepHooks] | None = None,
+        load_callbacks: list[Callable[[float], None]] | None = None,
+        name: str = "scene",
+    ):
+        self.domain = domain
+        self.name = name
+        self.space = compat.vector_space(domain)
+        self.u = fem.Function(self.space, name="displacement")
+        self.v = ufl.TestFunction(self.space)
+        self.eps = strain(self.u)
+        self.sigma, law_hooks = law.build(domain, self.eps)
+        self.dx = ufl.Measure("dx", domain=domain, metadata=CELL_QUADRATURE)
+        F = ufl.inner(self.sigma, strain(self.v)) * self.dx
+        for term in terms or []:
+            extra = term.residual(self.u, self.v)
+            if extra is not None:
+                F = F + extra
+        self.residual = F
+        self.boundary = BoundaryConditions(self.space, fixed, driven)
+        self.solver = NewtonSolver(F, self.u, self.boundary.bcs, solver_options, prefix=f"{name}_")
+        self.hooks = CombinedHooks([law_hooks, *(hooks or [])])
+        self._load_callbacks = load_callbacks or []
+        self._reaction_forms = self.boundary.reaction_forms(F, self.v)
+
+    def set_load(self, fraction: float) -> None:
+        """Apply `fraction` of the total load (displacements and every load callback)."""
+        self.boundary.set_fraction(fraction)
+        for callback in self._load_callbacks:
+            callback(fraction)
+
+    def reactions(self) -> list[float]:
+        """Reaction force on each driven boundary, in the order of `driven`."""
+        return self.boundary.reactions(self._reaction_forms)
+
+
+class CombinedHooks:
+    """Several hooks acting as one: accept only if all accept; changes add up."""
+
+    def __init__(self, hooks: list[StepHooks]):
+        self.hooks = [h for h in hooks if not isinstance(h, NoHooks)]
+
+    def accept(self) -> tuple[bool, str]:
+        for h in self.hooks:
+            ok, why = h.accept()
+            if not ok:
+                return ok, why
+        return True, ""
+
+    def commit(self) -> None:
+        for h in self.hooks:
+            h.commit()
+
+    def post_step(self) -> int:
+        return sum(h.post_step() for h in self.hooks)
+
+    def restore(self) -> None:
+        for h in self.hooks:
+            h.restore()

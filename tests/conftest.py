@@ -1,0 +1,17 @@
+"""Shared fixtures. The suite runs serially and under `mpirun -n 2` (see the Makefile)."""
+
+import pytest
+from mpi4py import MPI
+
+
+@pytest.fixture
+def comm() -> MPI.Comm:
+    return MPI.COMM_WORLD
+
+
+def pytest_collection_modifyitems(config, items):
+    if MPI.COMM_WORLD.size > 1:
+        skip = pytest.mark.skip(reason="serial-only test (runs in the serial pass)")
+        for item in items:
+            if "serial" in item.keywords:
+                item.add_marker(skip)

@@ -1,0 +1,125 @@
+"""Solver layer: patch test, one-iteration linear solve, load-stepper cut-back, serial = parallel."""
+
+import numpy as np
+import pytest
+import ufl
+from dolfinx import fem, mesh
+from mpi4py import MPI
+
+from rockfrac_fx import compat
+from rockfrac_fx.loading import Displacement, Face, Fixed
+from rockfrac_fx.materials.elastic import Elastic, lame, strain, stress
+from rockfrac_fx.scene import Scene
+from rockfrac_fx.solver import NewtonSolver, SolverOptions
+from rockfrac_fx.stepping import LoadStepper, StepperOptions
+
+E, NU = 30.5e9, 0.2
+
+
+def unit_cube(comm, n=4):
+    return mesh.create_unit_cube(comm, n, n, n, cell_type=mesh.CellType.tetrahedron)
+
+
+@pytest.mark.parametrize("linear_solver", ["lu", "cg"])
+def test_patch_test_reproduces_linear_field(comm, linear_solver):
+    """u = A x + b on the boundary: P1 reproduces it exactly in the interior (to round-off, 1e-10 rel)
+    and Newton needs exactly one iteration because the problem is linear."""
+    domain = unit_cube(comm)
+    V = compat.vector_space(domain)
+    A = np.array([[1.0, 0.3, -0.2], [0.1, -0.5, 0.4], [0.25, 0.2, 0.7]]) * 1e-3
+    b = np.array([1e-4, -2e-4, 3e-4])
+    exact = fem.Function(V)
+    exact.interpolate(lambda x: (A @ x) + b[:, None])
+    u = fem.Function(V)
+    v = ufl.TestFunction(V)
+    F = ufl.inner(stress(strain(u), E, NU), strain(v)) * ufl.dx
+    facets = mesh.locate_entities_boundary(domain, 2, lambda x: np.full(x.shape[1], True))
+    bc = compat.dirichlet_bc(exact, compat.locate_dofs_topological(V, 2, facets))
+    options = SolverOptions(linear_solver=linear_solver, rtol=1e-10, atol=1e-12, ksp_rtol=1e-13)
+    result = NewtonSolver(F, u, [bc], options).solve()
+    assert result.converged, result.reason_name
+    # LU solves the linear system exactly; CG to ksp_rtol = 1e-13 < rtol, so one Newton step suffices.
+    assert result.iterations == 1
+    error = comm.allreduce(np.abs(u.x.array - exact.x.array).max(), op=MPI.MAX)
+    assert error <= 1e-10 * np.abs(A).max()
+
+
+def stiffening_law(beta):
+    """Hyperelastic law σ = λ tr ε I + 2μ (1 + β ε:ε) ε: path-independent, strongly nonlinear for large β."""
+
+    class Stiffening:
+        name = "stiffening"
+
+        def build(self, domain, eps):
+            from rockfrac_fx.stepping import NoHooks
+
+            lmbda, mu = lame(E, NU)
+            sigma = lmbda * ufl.tr(eps) * ufl.Identity(3) + 2 * mu * (1 + beta * ufl.inner(eps, eps)) * eps
+            return sigma, NoHooks()
+
+    return Stiffening()
+
+
+def tension_scene(comm, law, options=None, n=3):
+    domain = unit_cube(comm, n)
+    fixed = [Fixed(Face("zmin"), (2,)), Fixed(Face("xmin"), (0,)), Fixed(Face("ymin"), (1,))]
+    driven = [Displacement(Face("zmax"), 2, 0.05)]
+    return Scene(domain, law, fixed, driven, solver_options=options, name="tension")
+
+
+def test_stepper_cuts_back_and_recovers(comm):
+    """One step of the whole load with Newton limited to 4 iterations diverges; the stepper halves the
+    increment until Newton converges and reaches the full load. The final state of a path-independent
+    law must equal a reference solved in 64 equal steps (to the Newton tolerance, 1e-8 relative)."""
+    law = stiffening_law(beta=4000.0)
+    scene = tension_scene(comm, law, SolverOptions(max_iterations=4, rtol=1e-11, atol=1e-6))
+    stepper = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+                          StepperOptions(initial_step=1.0, max_step=1.0, min_step=1e-3))
+    report = stepper.run()
+    assert report.completed, report.failure
+    assert report.records[0].cutbacks >= 1
+    assert len(report.records) >= 2
+    reference = tension_scene(comm, law, SolverOptions(max_iterations=30, rtol=1e-11, atol=1e-6))
+    ref = LoadStepper(reference.solver, reference.set_load, reference.hooks,
+                      StepperOptions(initial_step=1 / 64, max_step=1 / 64, growth=1.0)).run()
+    assert ref.completed and len(ref.records) == 64
+    diff = comm.allreduce(np.abs(scene.u.x.array - reference.u.x.array).max(), op=MPI.MAX)
+    assert diff <= 1e-8 * 0.05
+
+
+def test_stepper_stops_at_min_step_keeping_last_state(comm):
+    """Newton limited to 1 iteration never converges a nonlinear step: the stepper must stop at its
+    minimum step with a report and leave the last converged state (zero load, zero displacement)."""
+    scene = tension_scene(comm, stiffening_law(beta=4000.0), SolverOptions(max_iterations=1, rtol=1e-12))
+    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+                         StepperOptions(initial_step=0.5, min_step=0.1)).run()
+    assert not report.completed
+    assert "minimum step" in report.failure
+    assert report.final_fraction == 0.0
+    assert comm.allreduce(np.abs(scene.u.x.array).max(), op=MPI.MAX) == 0.0
+
+
+def test_uniaxial_reaction_matches_closed_form(comm):
+    """Rollers on three faces, top pulled by d: uniaxial stress σ_zz = E d / L, so the reaction is
+    E d (unit cube). P1 reproduces the homogeneous state exactly: 1e-10 relative."""
+    scene = tension_scene(comm, Elastic(E, NU))
+    scene.set_load(1.0)
+    assert scene.solver.solve().converged
+    (reaction,) = scene.reactions()
+    assert reaction == pytest.approx(E * 0.05, rel=1e-10)
+
+
+def test_parallel_answer_equals_serial(comm):
+    """The same nonlinear stepped problem on COMM_WORLD and on COMM_SELF (a serial solve on every
+    rank) gives the same reaction history to round-off (1e-10 relative; LU and identical steps)."""
+    law = stiffening_law(beta=1000.0)
+    histories = []
+    for c in (comm, MPI.COMM_SELF):
+        scene = tension_scene(c, law)
+        values = []
+        LoadStepper(scene.solver, scene.set_load, scene.hooks,
+                    StepperOptions(initial_step=0.25, max_step=0.25, growth=1.0),
+                    on_step=lambda rec, s=scene, out=values: out.append(s.reactions()[0])).run()
+        histories.append(np.array(values))
+    assert histories[0].shape == (4,)
+    np.testing.assert_allclose(histories[0], histories[1], rtol=1e-10)
