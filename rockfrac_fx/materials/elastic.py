@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import ufl
+from dolfinx import fem
+
+from rockfrac_fx.stepping import NoHooks
+from rockfrac_fx.validate import check_finite_range
 
 
 def strain(u: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
@@ -27,16 +31,10 @@ class Elastic:
     name = "elastic"
 
     def __init__(self, E: float, nu: float):
-        from rockfrac_fx.validate import check_finite_range
-
         self.E_value = check_finite_range("E", E, low=0.0, low_open=True)
         self.nu_value = check_finite_range("nu", nu, low=0.0, high=0.5, high_open=True)
 
     def build(self, domain, eps):
-        from dolfinx import fem
-
-        from rockfrac_fx.stepping import NoHooks
-
         self.E = fem.Constant(domain, self.E_value)
         self.nu = fem.Constant(domain, self.nu_value)
         return stress(eps, self.E, self.nu), NoHooks()

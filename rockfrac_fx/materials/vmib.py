@@ -4,13 +4,15 @@ Paper eqs. (1)-(3), in the form of DESIGN.md §3. For a bond direction ξ and sm
 
     ε_n = ξ·ε·ξ                       normal bond strain
     γ   = ε·ξ − ε_n ξ                 shear strain vector (|γ|² = ξ·εᵀε·ξ − ε_n²)
-    κ   = ((|ε_n|/ε_b)^n + (|γ|²/ε_b²)^n)^(1/n)      equivalent normalised bond stretch
-    f   = exp(−c κ^n)                 bond evolution function (paper eq. 2 as written)
+    q   = (|ε_n|/ε_b)^n + (|γ|²/ε_b²)^n              bond exponent, κ = q^(1/n) the normalised stretch
+    f   = exp(−c q) = exp(−c κ^n)     bond evolution function (paper eq. 2 as written)
     σ   = Σ_i w_i f_i [k ε_n ξ⊗ξ + r sym(ξ⊗γ)]        fixed sphere rule, one ξ per ± pair
     k   = 3E/(4π(1−2ν)),   r = 3E(1−4ν)/(4π(1+ν)(1−2ν))
 
 ε_b = ε_t when ε_n ≥ 0 and ε_c otherwise. Bonds do not heal: with a history κ_max (one value per
 direction) f uses max(κ, κ_max). A single bond peaks at κ = (c n)^(−1/n).
+
+The forms use q, never κ = q^(1/n): the root has an infinite derivative at zero strain.
 """
 
 from __future__ import annotations
@@ -20,8 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import ufl
+from dolfinx import fem
 
+from rockfrac_fx import compat
 from rockfrac_fx.sphere import SphereRule
+from rockfrac_fx.stepping import NoHooks
+from rockfrac_fx.validate import check_finite_range
 
 
 @dataclass(frozen=True)
@@ -38,16 +44,16 @@ class VMIBParameters:
 
     def check(self) -> None:
         """Raise ValueError naming the first parameter outside its allowed range."""
-        from rockfrac_fx.validate import check_finite_range
-
         check_finite_range("E", self.E, low=0.0, low_open=True)
         nu_max = 0.5 if self.allow_high_poisson else 0.25
         check_finite_range("nu", self.nu, low=0.0, high=nu_max, high_open=True,
                            hint="" if self.allow_high_poisson else
                            " (VMIB: r = 0 at 0.25 and the damaged tangent turns indefinite above; "
                            "pass allow_high_poisson / --allow-high-poisson to accept that)")
-        for name in ("eps_t", "eps_c", "c", "n"):
+        for name in ("eps_t", "eps_c", "c"):
             check_finite_range(name, getattr(self, name), low=0.0, low_open=True)
+        check_finite_range("n", self.n, low=1.0, high=50.0,
+                           hint=" (n < 1 makes the tangent infinite at zero strain)")
 
 
 def bond_stiffness(E, nu) -> tuple:
@@ -70,20 +76,20 @@ def bond_kinematics(eps, xi: np.ndarray):
     return eps_n, eps_x - eps_n * x
 
 
-def bond_stretch(eps_n, gamma, eps_t, eps_c, n):
-    """Equivalent normalised stretch κ of one bond (UFL)."""
+def bond_exponent(eps_n, gamma, eps_t, eps_c, n):
+    """q = κ^n of one bond (UFL): the exponent of f = exp(−c q)."""
     eps_b = ufl.conditional(ufl.ge(eps_n, 0.0), eps_t, eps_c)
     normal = (abs(eps_n) / eps_b) ** n
     shear = (ufl.dot(gamma, gamma) / eps_b**2) ** n   # |γ|² as a dot product: never negative
-    return (normal + shear) ** (1.0 / n)
+    return normal + shear
 
 
 def stretches(eps, rule: SphereRule, eps_t, eps_c, n) -> ufl.core.expr.Expr:
-    """UFL vector of κ for every direction of the rule (what the history stores)."""
+    """UFL vector of κ = q^(1/n) for every direction of the rule (what the history stores)."""
     values = []
     for xi in rule.directions:
         eps_n, gamma = bond_kinematics(eps, xi)
-        values.append(bond_stretch(eps_n, gamma, eps_t, eps_c, n))
+        values.append(bond_exponent(eps_n, gamma, eps_t, eps_c, n) ** (1.0 / n))
     return ufl.as_vector(values)
 
 
@@ -102,8 +108,97 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, history=None, linea
         if linear:
             sigma = sigma + float(w) * bond
             continue
-        kappa = bond_stretch(eps_n, gamma, eps_t, eps_c, n)
+        q = bond_exponent(eps_n, gamma, eps_t, eps_c, n)
         if history is not None:
-            kappa = ufl.max_value(kappa, history[i])
-        sigma = sigma + float(w) * ufl.exp(-c * kappa**n) * bond
+            q = ufl.max_value(q, history[i] ** n)
+        sigma = sigma + float(w) * ufl.exp(-c * q) * bond
     return sigma
+
+
+def integrity(kappa_max: np.ndarray, rule: SphereRule, c: float, n: float) -> np.ndarray:
+    """Weighted fraction of intact bonds Σ w f(κ_max) / 4π per cell (1 intact, 0 fully broken)."""
+    return np.exp(-c * kappa_max**n) @ rule.weights / (4 * math.pi)
+
+
+class VMIB:
+    """The VMIB law bound to a scene: constants, the bond history and the step hooks.
+
+    irreversible=False drops the history (f from the current strain): no DG0 field of one value per
+    direction, no history update after each step — right for monotonic scenes and material tests.
+    max_new_broken: how many cells may have a bond newly pass the peak in one step before the stepper
+    is asked to cut back (None: no bound).
+    """
+
+    name = "vmib"
+
+    def __init__(self, params: VMIBParameters, rule: SphereRule, irreversible: bool = True,
+                 max_new_broken: int | None = None):
+        params.check()
+        self.params = params
+        self.rule = rule
+        self.irreversible = irreversible
+        self.max_new_broken = max_new_broken
+
+    def constants(self, domain) -> dict:
+        p = self.params
+        names = ("E", "nu", "eps_t", "eps_c", "c", "n")
+        return {name: fem.Constant(domain, float(getattr(p, name))) for name in names}
+
+    def build(self, domain, eps):
+        self.const = k = self.constants(domain)
+        history = None
+        if self.irreversible:
+            space = compat.dg0_space(domain, (self.rule.num_directions,))
+            self.kappa_max = fem.Function(space, name="bond_stretch_max")
+            history = self.kappa_max
+        sigma = stress(eps, self.rule, **k, history=history)
+        if not self.irreversible:
+            return sigma, NoHooks()
+        return sigma, BondHistory(self, domain, eps)
+
+
+class BondHistory:
+    """Step hooks of the VMIB law: bound the bonds newly past the peak, then keep κ_max per direction."""
+
+    def __init__(self, law: VMIB, domain, eps):
+        self.law = law
+        self.comm = domain.comm
+        space = law.kappa_max.function_space
+        self.m = law.rule.num_directions
+        self.n_owned = compat.owned_cells(domain)
+        self.trial = fem.Function(space)
+        k = law.const
+        self.expr = compat.expression(stretches(eps, law.rule, k["eps_t"], k["eps_c"], k["n"]), space)
+
+    @property
+    def peak(self) -> float:
+        return peak_stretch(float(self.law.const["c"].value), float(self.law.const["n"].value))
+
+    def _trial(self) -> np.ndarray:
+        self.trial.interpolate(self.expr)
+        return self.trial.x.array.reshape(-1, self.m)
+
+    def newly_past_peak(self) -> int:
+        """Owned cells (global count) whose worst bond passes the peak in the current trial state."""
+        trial = self._trial()[: self.n_owned].max(axis=1)
+        committed = self.law.kappa_max.x.array.reshape(-1, self.m)[: self.n_owned].max(axis=1)
+        return int(self.comm.allreduce(int(np.count_nonzero((trial >= self.peak) & (committed < self.peak)))))
+
+    def accept(self) -> tuple[bool, str]:
+        limit = self.law.max_new_broken
+        if limit is None:
+            return True, ""
+        count = self.newly_past_peak()
+        if count > limit:
+            return False, f"{count} cells newly past the bond peak (limit max_new_broken = {limit})"
+        return True, ""
+
+    def commit(self) -> None:
+        kmax = self.law.kappa_max.x.array
+        np.maximum(kmax, self._trial().reshape(-1), out=kmax)
+
+    def post_step(self) -> int:
+        return 0
+
+    def restore(self) -> None:
+        pass

@@ -1,0 +1,37 @@
+# rockfrac_fx — every command runs inside the DOLFINx 0.9 stack through bin/fx.
+FX      := bin/fx
+PYTEST  := python3 -m pytest -q -p no:cacheprovider
+NP      ?= 2
+OUT     ?= results
+
+.PHONY: env test test-serial test-mpi demo lint bench clean help
+
+help:
+	@echo "make env      set up the DOLFINx 0.9 stack (host, apt, or a Debian 13 root filesystem)"
+	@echo "make test     run the test suite serially and on $(NP) MPI ranks"
+	@echo "make demo     run the default VMIB fracture scene on $(NP) ranks (outputs in $(OUT)/demo)"
+	@echo "make bench    run the benchmarks (results in bench/results and docs/)"
+	@echo "make lint     ruff (from the host: pip install ruff)"
+
+env:
+	@bin/stack-env >/dev/null && $(FX) python3 -c "import dolfinx; print('DOLFINx', dolfinx.__version__, 'ready')"
+
+test: env test-serial test-mpi
+
+test-serial:
+	$(FX) $(PYTEST) tests
+
+test-mpi:
+	$(FX) mpirun -n $(NP) python3 tests/mpi_pytest.py -q tests
+
+demo: env
+	$(FX) mpirun -n $(NP) python3 cases/demo_notched_tension.py --out $(OUT)/demo
+
+lint:
+	ruff check .
+
+bench: env
+	$(FX) python3 bench/sphere_rules.py
+
+clean:
+	rm -rf $(OUT) .pytest_cache .ruff_cache

@@ -1,0 +1,217 @@
+"""Material-point driver: one point driven along a strain path with the law the solver uses.
+
+    bin/fx python3 -m rockfrac_fx.point --model vmib --path uniaxial-strain --max-strain 4e-4 --json
+    bin/fx python3 -m rockfrac_fx.point --list-rules
+
+The stress is the same UFL expression the finite-element scenes assemble, compiled as a DOLFINx
+Expression on a one-cell mesh with the strain as a Constant, so this tests the law users actually run.
+Paths (the controlled scalar s goes from 0 to --max-strain in --steps equal increments):
+
+- uniaxial-strain: ε = s e_x⊗e_x; reports σ_xx;
+- uniaxial-stress: ε_xx = s, every other stress component zero (Newton on the consistent tangent);
+- shear: engineering shear γ_xy = s (ε_xy = s/2), other strains zero; reports σ_xy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+
+import numpy as np
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+
+from rockfrac_fx import compat
+from rockfrac_fx.materials import vmib
+from rockfrac_fx.sphere import get_rule, rule_table
+from rockfrac_fx.validate import ParameterError, check_choice, check_finite_range, check_int_range, run_cli
+
+PATHS = ("uniaxial-strain", "uniaxial-stress", "shear")
+# (i, j) of the reported component and of the controlled strain
+_CONTROLLED = {"uniaxial-strain": (0, 0), "uniaxial-stress": (0, 0), "shear": (0, 1)}
+_VOIGT = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+
+
+class PointLaw:
+    """A law at one material point: σ(ε) and ∂σ/∂ε from compiled UFL, plus its state update."""
+
+    def __init__(self, stress: Callable, state_size: int = 0,
+                 state_update: Callable | None = None):
+        """stress(eps, state) -> UFL σ; state_update(eps, state) -> UFL vector of the new state values."""
+        cells = np.array([[0, 1, 2, 3]], dtype=np.int64)
+        points = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+        self.domain = compat.create_mesh(MPI.COMM_SELF, cells, points)
+        self.eps = fem.Constant(self.domain, np.zeros((3, 3)))
+        self.state = fem.Constant(self.domain, np.zeros(state_size)) if state_size else None
+        eps_var = ufl.variable(self.eps)
+        sigma = stress(eps_var, self.state)
+        point = np.zeros((1, 3))
+        self._sigma = fem.Expression(sigma, point)
+        self._tangent = fem.Expression(ufl.diff(sigma, eps_var), point)
+        self._update = fem.Expression(state_update(self.eps, self.state), point) if state_update else None
+        self._cells = np.array([0], dtype=np.int32)
+
+    def _eval(self, expr: fem.Expression, eps: np.ndarray) -> np.ndarray:
+        self.eps.value[:] = eps
+        return expr.eval(self.domain, self._cells)[0]
+
+    def stress(self, eps: np.ndarray) -> np.ndarray:
+        return self._eval(self._sigma, eps).reshape(3, 3)
+
+    def tangent(self, eps: np.ndarray) -> np.ndarray:
+        return self._eval(self._tangent, eps).reshape(3, 3, 3, 3)
+
+    def commit(self, eps: np.ndarray) -> None:
+        if self._update is not None:
+            self.state.value[:] = self._eval(self._update, eps)
+
+
+def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool = True) -> PointLaw:
+    """The VMIB law at a point; the state is κ_max per direction (as in the scenes)."""
+    params.check()
+    rule = get_rule(rule_name)
+    p = {k: getattr(params, k) for k in ("E", "nu", "eps_t", "eps_c", "c", "n")}
+
+    def stress(eps, state):
+        return vmib.stress(eps, rule, **p, history=state)
+
+    def update(eps, state):
+        current = vmib.stretches(eps, rule, p["eps_t"], p["eps_c"], p["n"])
+        return ufl.as_vector([ufl.max_value(current[i], state[i]) for i in range(rule.num_directions)])
+
+    if not irreversible:
+        return PointLaw(lambda eps, _: vmib.stress(eps, rule, **p))
+    return PointLaw(stress, rule.num_directions, update)
+
+
+MODELS: dict[str, Callable[[argparse.Namespace], PointLaw]] = {
+    "vmib": lambda a: vmib_point(
+        vmib.VMIBParameters(E=a.E, nu=a.nu, eps_t=a.eps_t, eps_c=a.eps_c, c=a.c, n=a.n,
+                            allow_high_poisson=a.allow_high_poisson), a.rule, not a.reversible),
+}
+
+
+def _strain_at(path: str, s: float, free: np.ndarray) -> np.ndarray:
+    eps = np.zeros((3, 3))
+    if path == "shear":
+        eps[0, 1] = eps[1, 0] = s / 2
+        return eps
+    eps[0, 0] = s
+    if path == "uniaxial-stress":
+        for (i, j), value in zip(_VOIGT[1:], free, strict=True):
+            eps[i, j] = eps[j, i] = value
+    return eps
+
+
+def _lateral_stress_free(law: PointLaw, s: float, free: np.ndarray) -> np.ndarray:
+    """Solve the five strains other than ε_xx so that every stress component but σ_xx vanishes."""
+    scale = max(abs(law.tangent(np.zeros((3, 3)))[0, 0, 0, 0]), 1.0)
+    for _ in range(50):
+        eps = _strain_at("uniaxial-stress", s, free)
+        sig = law.stress(eps)
+        residual = np.array([sig[i, j] for i, j in _VOIGT[1:]])
+        if np.abs(residual).max() <= 1e-12 * scale * max(abs(s), 1e-300):
+            return free
+        C = law.tangent(eps)
+        # ∂σ_ij/∂(free strain kl): symmetric tensor strains count both (k,l) and (l,k)
+        J = np.array([[C[i, j, k, m] + (C[i, j, m, k] if k != m else 0.0) for k, m in _VOIGT[1:]]
+                      for i, j in _VOIGT[1:]])
+        free = free - np.linalg.solve(J, residual)
+    raise RuntimeError(f"uniaxial-stress: lateral stresses did not vanish at strain {s:g}")
+
+
+def drive(law: PointLaw, path: str, max_strain: float, steps: int) -> dict:
+    """Drive `law` along `path`; histories of the controlled strain and conjugate stress, and the peak."""
+    check_choice("path", path, PATHS)
+    i, j = _CONTROLLED[path]
+    strains, stresses, eps_hist, sig_hist = [], [], [], []
+    free = np.zeros(5)
+    for s in np.linspace(0.0, max_strain, steps + 1):
+        if path == "uniaxial-stress":
+            free = _lateral_stress_free(law, s, free)
+        eps = _strain_at(path, s, free)
+        sig = law.stress(eps)
+        law.commit(eps)
+        strains.append(float(s))
+        stresses.append(float(sig[i, j]))
+        eps_hist.append(eps.tolist())
+        sig_hist.append(sig.tolist())
+    return {"path": path, "strain": strains, "stress": stresses, "strain_tensor": eps_hist,
+            "stress_tensor": sig_hist, "peak": peak(np.array(strains), np.array(stresses))}
+
+
+def peak(strain: np.ndarray, stress: np.ndarray) -> dict:
+    """Largest |stress| along the path, refined by a parabola through the three samples around it."""
+    k = int(np.argmax(np.abs(stress)))
+    s, y = float(strain[k]), float(stress[k])
+    if 0 < k < len(stress) - 1:
+        (x0, x1, x2), (y0, y1, y2) = strain[k - 1:k + 2], stress[k - 1:k + 2]
+        h = x1 - x0
+        denom = y0 - 2 * y1 + y2
+        if denom != 0.0 and np.isclose(x2 - x1, h):
+            t = 0.5 * (y0 - y2) / denom
+            s, y = float(x1 + t * h), float(y1 - 0.25 * (y0 - y2) * t)
+    return {"strain": s, "stress": y}
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python3 -m rockfrac_fx.point", description=__doc__.split("\n\n")[0],
+                                allow_abbrev=False)
+    p.add_argument("--model", default="vmib", help=f"constitutive model: {', '.join(MODELS)}")
+    p.add_argument("--path", default="uniaxial-strain", help=f"strain path: {', '.join(PATHS)}")
+    p.add_argument("--max-strain", type=float, default=4e-4,
+                   help="final controlled strain (negative: compression)")
+    p.add_argument("--steps", type=int, default=200, help="number of equal strain increments")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--list-rules", action="store_true", help="print the sphere rules as JSON and exit")
+    p.add_argument("--E", type=float, default=30.5e9, help="Young's modulus [Pa]")
+    p.add_argument("--nu", type=float, default=0.2, help="Poisson's ratio")
+    v = p.add_argument_group("vmib")
+    d = vmib.VMIBParameters()
+    v.add_argument("--rule", default="bazant-oh-21", help="sphere rule (see --list-rules)")
+    v.add_argument("--eps-t", type=float, default=d.eps_t, help="bond strain scale in tension")
+    v.add_argument("--eps-c", type=float, default=d.eps_c, help="bond strain scale in compression")
+    v.add_argument("--c", type=float, default=d.c, help="shape coefficient c of f")
+    v.add_argument("--n", type=float, default=d.n, help="shape exponent n of f (>= 1)")
+    v.add_argument("--allow-high-poisson", action="store_true", help="accept nu >= 0.25 (r <= 0)")
+    v.add_argument("--reversible", action="store_true", help="no bond history (bonds heal on unloading)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    rank0 = MPI.COMM_WORLD.rank == 0
+    if args.list_rules:
+        if rank0:
+            print(json.dumps(rule_table(), indent=1))
+        return 0
+    check_choice("model", args.model, MODELS)
+    check_choice("path", args.path, PATHS)
+    check_int_range("steps", args.steps, low=2, high=10**6)
+    check_finite_range("max-strain", args.max_strain, low=-0.5, high=0.5)
+    if args.max_strain == 0.0:
+        raise ParameterError("max-strain = 0.0: must be non-zero, in [-0.5, 0.5]")
+    try:
+        get_rule(args.rule)
+    except ValueError as err:
+        raise ParameterError(str(err)) from None
+    law = MODELS[args.model](args)
+    result = {"model": args.model, "parameters": {k: v for k, v in vars(args).items()
+                                                  if k not in ("json", "list_rules")}}
+    result |= drive(law, args.path, args.max_strain, args.steps)
+    if rank0:
+        if args.json:
+            print(json.dumps(result))
+        else:
+            print(f"# {args.model} {args.path}: strain, stress [Pa]")
+            for s, y in zip(result["strain"], result["stress"], strict=True):
+                print(f"{s:.6e} {y:.6e}")
+            print(f"# peak: strain {result['peak']['strain']:.6e}, stress {result['peak']['stress']:.6e}")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(lambda: main(sys.argv[1:]))
