@@ -164,3 +164,19 @@ def rigid_body_modes(space: fem.FunctionSpace) -> PETSc.NullSpace:
         vec.array[:] = v[:n_owned]
         vecs.append(vec)
     return PETSc.NullSpace().create(vectors=vecs)
+
+
+def dirichlet_dofs(bcs: list[fem.DirichletBC]) -> np.ndarray:
+    """Local indices (owned and ghost, unrolled) of every dof constrained by `bcs`."""
+    parts = [bc.dof_indices()[0] for bc in bcs]
+    return np.unique(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int32)
+
+
+def set_dirichlet_values(x: PETSc.Vec, bcs: list[fem.DirichletBC]) -> None:
+    """x = g on the Dirichlet dofs (owned entries)."""
+    dolfinx.fem.petsc.set_bc(x, bcs)
+
+
+def cell_dofs(space: fem.FunctionSpace) -> tuple[np.ndarray, int]:
+    """(dof blocks of every local cell, owned then ghost: shape (num_cells, dofs per cell), block size)."""
+    return space.dofmap.list, space.dofmap.index_map_bs

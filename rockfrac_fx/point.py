@@ -36,22 +36,29 @@ _VOIGT = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
 
 
 class PointLaw:
-    """A law at one material point: σ(ε) and ∂σ/∂ε from compiled UFL, plus its state update."""
+    """A law at one material point: σ(ε) and ∂σ/∂ε from compiled UFL, plus its state update.
 
-    def __init__(self, stress: Callable, state_size: int = 0,
+    `constants` become fem.Constants (passed to `stress` and `state_update` by name), so changing a
+    material parameter through `law.constants[name].value` does not recompile.
+    """
+
+    def __init__(self, stress: Callable, constants: dict[str, float] | None = None, state_size: int = 0,
                  state_update: Callable | None = None):
-        """stress(eps, state) -> UFL σ; state_update(eps, state) -> UFL vector of the new state values."""
+        """stress(eps, state, **constants) -> UFL σ; state_update(eps, state, **constants) -> UFL vector."""
         cells = np.array([[0, 1, 2, 3]], dtype=np.int64)
         points = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
         self.domain = compat.create_mesh(MPI.COMM_SELF, cells, points)
+        self.constants = {k: fem.Constant(self.domain, float(v)) for k, v in (constants or {}).items()}
         self.eps = fem.Constant(self.domain, np.zeros((3, 3)))
         self.state = fem.Constant(self.domain, np.zeros(state_size)) if state_size else None
         eps_var = ufl.variable(self.eps)
-        sigma = stress(eps_var, self.state)
+        sigma = stress(eps_var, self.state, **self.constants)
         point = np.zeros((1, 3))
         self._sigma = fem.Expression(sigma, point)
         self._tangent = fem.Expression(ufl.diff(sigma, eps_var), point)
-        self._update = fem.Expression(state_update(self.eps, self.state), point) if state_update else None
+        self._update = None
+        if state_update is not None:
+            self._update = fem.Expression(state_update(self.eps, self.state, **self.constants), point)
         self._cells = np.array([0], dtype=np.int32)
 
     def _eval(self, expr: fem.Expression, eps: np.ndarray) -> np.ndarray:
@@ -69,27 +76,28 @@ class PointLaw:
             self.state.value[:] = self._eval(self._update, eps)
 
 
-def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool = True) -> PointLaw:
+def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool = True,
+               linear: bool = False) -> PointLaw:
     """The VMIB law at a point; the state is κ_max per direction (as in the scenes)."""
     params.check()
     rule = get_rule(rule_name)
-    p = {k: getattr(params, k) for k in ("E", "nu", "eps_t", "eps_c", "c", "n")}
+    constants = {k: getattr(params, k) for k in ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")}
 
-    def stress(eps, state):
-        return vmib.stress(eps, rule, **p, history=state)
+    def stress(eps, state, **p):
+        return vmib.stress(eps, rule, **p, history=state, linear=linear)
 
-    def update(eps, state):
+    def update(eps, state, **p):
         current = vmib.stretches(eps, rule, p["eps_t"], p["eps_c"], p["n"])
         return ufl.as_vector([ufl.max_value(current[i], state[i]) for i in range(rule.num_directions)])
 
-    if not irreversible:
-        return PointLaw(lambda eps, _: vmib.stress(eps, rule, **p))
-    return PointLaw(stress, rule.num_directions, update)
+    if not irreversible or linear:
+        return PointLaw(stress, constants)
+    return PointLaw(stress, constants, rule.num_directions, update)
 
 
 MODELS: dict[str, Callable[[argparse.Namespace], PointLaw]] = {
     "vmib": lambda a: vmib_point(
-        vmib.VMIBParameters(E=a.E, nu=a.nu, eps_t=a.eps_t, eps_c=a.eps_c, c=a.c, n=a.n,
+        vmib.VMIBParameters(E=a.E, nu=a.nu, eps_t=a.eps_t, eps_c=a.eps_c, c=a.c, n=a.n, f_min=a.f_min,
                             allow_high_poisson=a.allow_high_poisson), a.rule, not a.reversible),
 }
 
@@ -176,6 +184,7 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("--eps-c", type=float, default=d.eps_c, help="bond strain scale in compression")
     v.add_argument("--c", type=float, default=d.c, help="shape coefficient c of f")
     v.add_argument("--n", type=float, default=d.n, help="shape exponent n of f (>= 1)")
+    v.add_argument("--f-min", type=float, default=d.f_min, help="residual bond integrity in [0, 0.1]")
     v.add_argument("--allow-high-poisson", action="store_true", help="accept nu >= 0.25 (r <= 0)")
     v.add_argument("--reversible", action="store_true", help="no bond history (bonds heal on unloading)")
     return p

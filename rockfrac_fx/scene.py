@@ -63,13 +63,19 @@ class Scene:
         self.sigma, law_hooks = law.build(domain, self.eps)
         self.dx = ufl.Measure("dx", domain=domain, metadata=CELL_QUADRATURE)
         F = ufl.inner(self.sigma, strain(self.v)) * self.dx
-        for term in terms or []:
-            extra = term.residual(self.u, self.v)
-            if extra is not None:
-                F = F + extra
+        extras = [e for e in (term.residual(self.u, self.v) for term in terms or []) if e is not None]
+        for extra in extras:
+            F = F + extra
         self.residual = F
         self.boundary = BoundaryConditions(self.space, fixed, driven)
-        self.solver = NewtonSolver(F, self.u, self.boundary.bcs, solver_options, prefix=f"{name}_")
+        J_secant = None
+        if getattr(law, "secant", None) is not None:   # laws with a secant operator: robust fallback
+            du = ufl.TrialFunction(self.space)
+            J_secant = ufl.inner(law.secant(strain(du)), strain(self.v)) * self.dx
+            for extra in extras:
+                J_secant = J_secant + ufl.derivative(extra, self.u, du)
+        self.solver = NewtonSolver(F, self.u, self.boundary.bcs, solver_options, prefix=f"{name}_",
+                                   J_secant=J_secant)
         self.hooks = CombinedHooks([law_hooks, *(hooks or [])])
         self._load_callbacks = load_callbacks or []
         self._reaction_forms = self.boundary.reaction_forms(F, self.v)

@@ -74,7 +74,10 @@ class NewtonSolver:
         options: SolverOptions | None = None,
         J: ufl.Form | None = None,
         prefix: str | None = None,
+        J_secant: ufl.Form | None = None,
     ):
+        """J defaults to the consistent tangent ufl.derivative(F); J_secant, if given, is a secant
+        operator `solve(secant=True)` uses instead (slower, but robust where J is indefinite)."""
         self.u = u
         self.bcs = bcs
         self.options = options or SolverOptions()
@@ -83,6 +86,8 @@ class NewtonSolver:
             J = ufl.derivative(F, u, ufl.TrialFunction(u.function_space))
         self.L = compat.form(F)
         self.a = compat.form(J)
+        self.a_secant = compat.form(J_secant) if J_secant is not None else None
+        self._use_secant = False
         self.A = compat.create_matrix(self.a)
         self.b = compat.create_vector(self.L)
         self.x = compat.petsc_vec(u).duplicate()
@@ -132,12 +137,33 @@ class NewtonSolver:
         compat.assemble_residual(b, self.L, self.a, self.bcs, x)
 
     def _jacobian(self, snes: PETSc.SNES, x: PETSc.Vec, A: PETSc.Mat, P: PETSc.Mat) -> None:
-        compat.assemble_matrix(A, self.a, self.bcs)
+        compat.assemble_matrix(A, self.a_secant if self._use_secant else self.a, self.bcs)
 
-    def solve(self) -> SolveResult:
-        """Newton from the current `u`; on return `u` holds the last iterate (converged or not)."""
+    def _set_line_search(self, kind: str) -> None:
+        PETSc.Options().setValue(self.prefix + "snes_linesearch_type", kind)
+        self.snes.setFromOptions()
+
+    @property
+    def has_secant(self) -> bool:
+        return self.a_secant is not None
+
+    def solve(self, max_iterations: int | None = None, secant: bool = False) -> SolveResult:
+        """Newton from the current `u`; on return `u` holds the last iterate (converged or not).
+
+        max_iterations and secant apply to this solve only (the stepper's last-resort jump). Secant
+        iterations take full steps (line search "basic"): a fixed-point iteration on the secant
+        stiffness, which finds the post-snap-back equilibrium where damped Newton stalls."""
         compat.petsc_vec(self.u).copy(self.x)
-        self.snes.solve(None, self.x)
+        self.snes.setTolerances(max_it=max_iterations or self.options.max_iterations)
+        self._use_secant = secant and self.has_secant
+        if self._use_secant:
+            self._set_line_search("basic")
+        try:
+            self.snes.solve(None, self.x)
+        finally:
+            if self._use_secant:
+                self._set_line_search(self.options.line_search)
+            self._use_secant = False
         self.x.copy(compat.petsc_vec(self.u))
         self.u.x.scatter_forward()
         ksp = self.snes.getKSP()

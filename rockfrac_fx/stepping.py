@@ -64,6 +64,9 @@ class StepperOptions:
     easy_iterations: int = 4         # Newton iterations at or below which a step counts as easy
     max_post_step_passes: int = 10   # bound on re-solves at one load after cutting cells
     accept_at_min_step: bool = True  # at min_step, accept a state `accept` rejects (flagged unstable)
+    jump_iterations: int = 100       # at min_step, a diverged solve is retried one max_step ahead with
+    #                                  this many Newton iterations; the state it reaches is accepted,
+    #                                  flagged unstable (snap-back); 0 disables
 
 
 @dataclass
@@ -125,8 +128,9 @@ class LoadStepper:
         u.x.array[:] = self._saved
         self.hooks.restore()
 
-    def _solve(self) -> tuple[SolveResult, bool, str]:
-        result = self.solver.solve()
+    def _solve(self, max_iterations: int | None = None,
+               secant: bool = False) -> tuple[SolveResult, bool, str]:
+        result = self.solver.solve(max_iterations, secant)
         if not result.converged:
             return result, False, f"Newton {result.reason_name} (KSP {result.ksp_reason_name})"
         ok, why = self.hooks.accept()
@@ -159,6 +163,20 @@ class LoadStepper:
                     self.log(f"step {self.step + 1}: {note}")
                     break
                 self._restore(u)
+                if at_min and not result.converged and o.jump_iterations > 0:
+                    # Snap-back: no equilibrium near the last one. Jump a full maximum step with more
+                    # Newton iterations and accept where it lands, flagged unstable.
+                    jump_target = min(self.fraction + o.max_step, 1.0)
+                    self.set_load(jump_target)
+                    jump, _, _ = self._solve(o.jump_iterations, secant=True)
+                    if jump.converged:
+                        result, unstable, target, dt = jump, True, jump_target, jump_target - self.fraction
+                        note = (f"unstable: {why} at the minimum step; jumped to load fraction "
+                                f"{jump_target:.6g} (Newton {jump.iterations} iterations)")
+                        self.log(f"step {self.step + 1}: {note}")
+                        break
+                    why += f"; the jump to {jump_target:.6g} failed too ({jump.reason_name})"
+                    self._restore(u)
                 if at_min:
                     self.set_load(self.fraction)
                     report.failure = (f"step {self.step + 1}: no convergence at load fraction {target:.6g} "

@@ -6,6 +6,8 @@ Paper eqs. (1)-(3), in the form of DESIGN.md §3. For a bond direction ξ and sm
     γ   = ε·ξ − ε_n ξ                 shear strain vector (|γ|² = ξ·εᵀε·ξ − ε_n²)
     q   = (|ε_n|/ε_b)^n + (|γ|²/ε_b²)^n              bond exponent, κ = q^(1/n) the normalised stretch
     f   = exp(−c q) = exp(−c κ^n)     bond evolution function (paper eq. 2 as written)
+    f_r = f_min + (1 − f_min) f       with a small residual integrity f_min (ours, default 1e-6) so a
+                                      fully broken band keeps the stiffness matrix non-singular
     σ   = Σ_i w_i f_i [k ε_n ξ⊗ξ + r sym(ξ⊗γ)]        fixed sphere rule, one ξ per ± pair
     k   = 3E/(4π(1−2ν)),   r = 3E(1−4ν)/(4π(1+ν)(1−2ν))
 
@@ -40,6 +42,7 @@ class VMIBParameters:
     eps_c: float = 1.05e-3       # bond strain scale in compression [-] (not given in the paper)
     c: float = 0.15              # shape coefficient of f
     n: float = 4.0               # shape exponent of f
+    f_min: float = 1e-6          # residual bond integrity (0: none; exp underflows to 0 when fully broken)
     allow_high_poisson: bool = False   # ν ≥ 0.25 makes r ≤ 0: the damaged secant can become indefinite
 
     def check(self) -> None:
@@ -52,6 +55,7 @@ class VMIBParameters:
                            "pass allow_high_poisson / --allow-high-poisson to accept that)")
         for name in ("eps_t", "eps_c", "c"):
             check_finite_range(name, getattr(self, name), low=0.0, low_open=True)
+        check_finite_range("f_min", self.f_min, low=0.0, high=0.1)
         check_finite_range("n", self.n, low=1.0, high=50.0,
                            hint=" (n < 1 makes the tangent infinite at zero strain)")
 
@@ -93,25 +97,30 @@ def stretches(eps, rule: SphereRule, eps_t, eps_c, n) -> ufl.core.expr.Expr:
     return ufl.as_vector(values)
 
 
-def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, history=None, linear: bool = False):
+def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, linear: bool = False,
+           acting=None):
     """VMIB stress for the UFL strain `eps`.
 
     history: UFL vector of κ_max per direction (None: reversible, f from the current strain).
     linear:  f = 1 (the linear limit, which must reproduce isotropic elasticity exactly).
+    acting:  strain the bond forces act on, with f still evaluated at `eps` (default `eps`):
+             stress(ε(u), acting=ε(δu)) is the secant operator, linear in δu and positive definite
+             for ν < 0.25 — the robust fallback when the consistent tangent is too indefinite.
     """
     k, r = bond_stiffness(E, nu)
     sigma = 0
     for i, (xi, w) in enumerate(zip(rule.directions, rule.weights, strict=True)):
         x = ufl.as_vector([float(v) for v in xi])
         eps_n, gamma = bond_kinematics(eps, xi)
-        bond = k * eps_n * ufl.outer(x, x) + r * ufl.sym(ufl.outer(x, gamma))
+        act_n, act_gamma = (eps_n, gamma) if acting is None else bond_kinematics(acting, xi)
+        bond = k * act_n * ufl.outer(x, x) + r * ufl.sym(ufl.outer(x, act_gamma))
         if linear:
             sigma = sigma + float(w) * bond
             continue
         q = bond_exponent(eps_n, gamma, eps_t, eps_c, n)
         if history is not None:
             q = ufl.max_value(q, history[i] ** n)
-        sigma = sigma + float(w) * ufl.exp(-c * q) * bond
+        sigma = sigma + float(w) * (f_min + (1 - f_min) * ufl.exp(-c * q)) * bond
     return sigma
 
 
@@ -127,13 +136,19 @@ class VMIB:
     direction, no history update after each step — right for monotonic scenes and material tests.
     max_new_broken: how many cells may have a bond newly pass the peak in one step before the stepper
     is asked to cut back (None: no bound).
+    weak_zone, weak_factor: cells whose centroid satisfies weak_zone(x) (x of shape (3, N)) have their
+    bond strain scales ε_t, ε_c multiplied by weak_factor — a deterministic flaw that fixes where the
+    crack localises (None: uniform).
     """
 
     name = "vmib"
 
     def __init__(self, params: VMIBParameters, rule: SphereRule, irreversible: bool = True,
-                 max_new_broken: int | None = None):
+                 max_new_broken: int | None = None, weak_zone=None, weak_factor: float = 0.9):
         params.check()
+        check_finite_range("weak_factor", weak_factor, low=0.0, high=1.0, low_open=True)
+        self.weak_zone = weak_zone
+        self.weak_factor = weak_factor
         self.params = params
         self.rule = rule
         self.irreversible = irreversible
@@ -141,17 +156,23 @@ class VMIB:
 
     def constants(self, domain) -> dict:
         p = self.params
-        names = ("E", "nu", "eps_t", "eps_c", "c", "n")
+        names = ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")
         return {name: fem.Constant(domain, float(getattr(p, name))) for name in names}
 
     def build(self, domain, eps):
         self.const = k = self.constants(domain)
+        if self.weak_zone is not None:
+            scale = fem.Function(compat.dg0_space(domain), name="strength_scale")
+            centroids = compat.cell_vertex_coordinates(domain).mean(axis=1)
+            scale.x.array[:] = np.where(self.weak_zone(centroids.T), self.weak_factor, 1.0)
+            k["eps_t"], k["eps_c"] = k["eps_t"] * scale, k["eps_c"] * scale
         history = None
         if self.irreversible:
             space = compat.dg0_space(domain, (self.rule.num_directions,))
             self.kappa_max = fem.Function(space, name="bond_stretch_max")
             history = self.kappa_max
         sigma = stress(eps, self.rule, **k, history=history)
+        self.secant = lambda deps: stress(eps, self.rule, **k, history=history, acting=deps)
         if not self.irreversible:
             return sigma, NoHooks()
         return sigma, BondHistory(self, domain, eps)

@@ -1,0 +1,170 @@
+"""VMIB law: linear limit, symmetry, frame invariance, single-bond peak, tangent, serial = parallel."""
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from meshes.box import box_mesh
+from rockfrac_fx import compat
+from rockfrac_fx.loading import Displacement, Face, Fixed
+from rockfrac_fx.materials import vmib
+from rockfrac_fx.point import drive, vmib_point
+from rockfrac_fx.scene import Scene
+from rockfrac_fx.sphere import get_rule, rule_names
+from rockfrac_fx.stepping import LoadStepper, StepperOptions
+from rockfrac_fx.validate import ParameterError
+
+E = 30.5e9
+PARAMS = vmib.VMIBParameters()
+
+
+def isotropic_tangent(E, nu):
+    lmbda, mu = E * nu / ((1 + nu) * (1 - 2 * nu)), E / (2 * (1 + nu))
+    d = np.eye(3)
+    return (lmbda * np.einsum("ij,kl->ijkl", d, d)
+            + mu * (np.einsum("ik,jl->ijkl", d, d) + np.einsum("il,jk->ijkl", d, d)))
+
+
+def sym_tangent(C):
+    """Minor-symmetrised tangent (UFL differentiates w.r.t. a general tensor)."""
+    return 0.5 * (C + C.transpose(0, 1, 3, 2))
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("rule", [r for r in rule_names() if get_rule(r).degree >= 4] + ["product-3x6"])
+def test_linear_limit_is_isotropic_elasticity(rule):
+    """With f = 1 the bond integral is exact for degree-4 integrands: C = λ I⊗I + 2μ I for every ν in
+    [0, 0.249], to 1e-10 relative (round-off of summing ~100 terms of size E)."""
+    law = vmib_point(PARAMS, rule, linear=True)
+    for nu in (0.0, 0.1, 0.2, 0.249):
+        law.constants["nu"].value = nu
+        C = sym_tangent(law.tangent(np.zeros((3, 3))))
+        np.testing.assert_allclose(C, isotropic_tangent(E, nu), rtol=0, atol=1e-10 * E)
+
+
+@pytest.mark.serial
+def test_linear_limit_fails_for_a_degree_3_rule():
+    """Lebedev-6 integrates only degree 3: the same check must fail (the test above can fail)."""
+    C = sym_tangent(vmib_point(PARAMS, "lebedev-6", linear=True).tangent(np.zeros((3, 3))))
+    assert np.abs(C - isotropic_tangent(E, 0.2)).max() > 1e-3 * E
+
+
+def test_high_poisson_is_rejected_unless_allowed():
+    with pytest.raises(ParameterError, match="nu"):
+        vmib.VMIBParameters(nu=0.3).check()
+    vmib.VMIBParameters(nu=0.3, allow_high_poisson=True).check()
+
+
+def random_strain(seed, scale):
+    a = np.random.default_rng(seed).normal(size=(3, 3))
+    return scale * (a + a.T) / 2
+
+
+@pytest.mark.serial
+def test_point_symmetry_and_frame_invariance():
+    """σ(−ε) = −σ(ε) when ε_c = ε_t (f depends on |ε_n|, |γ|²); and rotating ε by a rotation of the
+    rule's symmetry group (the octahedral group of Bažant–Oh and Lebedev rules) rotates σ. Both hold to
+    round-off: 1e-12 relative to |σ|. A generic rotation must NOT be exact (the rule is finite)."""
+    params = vmib.VMIBParameters(eps_c=PARAMS.eps_t)
+    law = vmib_point(params, "bazant-oh-21", irreversible=False)
+    eps = random_strain(1, 1.5 * PARAMS.eps_t)   # well into the nonlinear range
+    sigma = law.stress(eps)
+    scale = np.abs(sigma).max()
+    assert np.abs(law.stress(-eps) + sigma).max() <= 1e-12 * scale
+    R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])   # 90° about z: in the octahedral group
+    assert np.abs(law.stress(R @ eps @ R.T) - R @ sigma @ R.T).max() <= 1e-12 * scale
+    c, s = np.cos(0.3), np.sin(0.3)
+    G = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    assert np.abs(law.stress(G @ eps @ G.T) - G @ sigma @ G.T).max() > 1e-9 * scale
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("sign", [1, -1])
+def test_single_bond_peak_closed_form(sign):
+    """One bond along x (rule product-1x2, weight 4π) under uniaxial strain: σ_xx = 4πk ε exp(−c(ε/ε_b)^n)
+    peaks at ε_pk = (c n)^(−1/n) ε_b with σ_pk = 4πk ε_pk e^(−1/n). ε_b = ε_t in tension, ε_c in
+    compression. With 400 steps the parabola-refined peak is within 1e-5 relative (its error is O(h²))."""
+    params = vmib.VMIBParameters(f_min=0.0)   # the closed form has no residual integrity
+    eps_b = params.eps_t if sign > 0 else params.eps_c
+    law = vmib_point(params, "product-1x2")
+    result = drive(law, "uniaxial-strain", sign * 3.5 * eps_b, 400)
+    eps_pk = (PARAMS.c * PARAMS.n) ** (-1 / PARAMS.n) * eps_b
+    k, _ = vmib.bond_stiffness(E, PARAMS.nu)
+    assert result["peak"]["strain"] == pytest.approx(sign * eps_pk, rel=1e-5)
+    assert result["peak"]["stress"] == pytest.approx(sign * 4 * np.pi * k * eps_pk * np.exp(-1 / PARAMS.n),
+                                                     rel=1e-5)
+    assert eps_pk / eps_b == pytest.approx(1.1362, abs=1e-4)   # DESIGN.md §3
+
+
+def tension_scene(comm, rule="lebedev-14", nodes=(3, 3, 5), irreversible=True, max_new_broken=2):
+    """A 1×1×2 bar on rollers pulled along z, with a 10 % weaker layer of cells at mid-height."""
+    domain = box_mesh(comm, (1.0, 1.0, 2.0), nodes)
+    law = vmib.VMIB(PARAMS, get_rule(rule), irreversible=irreversible, max_new_broken=max_new_broken,
+                    weak_zone=lambda x: np.abs(x[2] - 1.0) < 0.5)
+    fixed = [Fixed(Face("zmin"), (2,)), Fixed(Face("xmin"), (0,)), Fixed(Face("ymin"), (1,))]
+    driven = [Displacement(Face("zmax"), 2, 2.0 * 2.5 * PARAMS.eps_t)]
+    return Scene(domain, law, fixed, driven, name="vmib_tension"), law
+
+
+def test_tangent_matches_finite_difference(comm):
+    """J(u)·δ against the central difference (F(u+hδ) − F(u−hδ))/2h at a softening state
+    (|ε| ≈ 1.3 ε_t, bonds past the peak), with h = 1e-4 |u|: the O(h²) truncation and round-off keep
+    the relative error below 1e-6 for an exact tangent; a tangent missing f' would be off by O(1)."""
+    scene, _ = tension_scene(comm, irreversible=False)
+    scene.set_load(0.5)
+    rng = np.random.default_rng(comm.rank)
+    u = scene.u
+    x = compat.petsc_vec(u)
+    with x.localForm() as loc:
+        loc.array[:] = 1.3 * PARAMS.eps_t * rng.uniform(0.8, 1.2, loc.array.size)
+    # x = g on the Dirichlet dofs, so the lifting term A (g − x) of the residual vanishes
+    compat.set_dirichlet_values(x, scene.boundary.bcs)
+    x.ghostUpdate()
+    u.x.scatter_forward()
+    solver = scene.solver
+    A, b = solver.A, solver.b
+    delta = x.duplicate()
+    with delta.localForm() as loc:
+        loc.array[:] = rng.uniform(-1, 1, loc.array.size)
+    # Zero δ on Dirichlet dofs: there J is the identity and F is x − g, both linear.
+    dofs = compat.dirichlet_dofs(scene.boundary.bcs)
+    with delta.localForm() as loc:
+        loc.array[dofs] = 0.0
+    h = 1e-4 * x.norm() / delta.norm()
+    solver._jacobian(None, x, A, A)
+    Jd = x.duplicate()
+    A.mult(delta, Jd)
+    xp, xm = x.copy(), x.copy()
+    xp.axpy(h, delta)
+    xm.axpy(-h, delta)
+    Fp, Fm = b.duplicate(), b.duplicate()
+    solver._residual(None, xp, Fp)
+    solver._residual(None, xm, Fm)
+    fd = Fp - Fm
+    fd.scale(1 / (2 * h))
+    err = (fd - Jd).norm() / Jd.norm()
+    assert err < 1e-6
+
+
+def run_curve(comm, **kw):
+    scene, law = tension_scene(comm, **kw)
+    curve = []
+    stepper = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+                          StepperOptions(initial_step=0.05, max_step=0.05, min_step=0.05 / 64, growth=1.0),
+                          on_step=lambda rec: curve.append((rec.fraction, scene.reactions()[0])))
+    report = stepper.run()
+    return report, np.array(curve), law
+
+
+def test_tension_curve_serial_equals_parallel(comm):
+    """A small VMIB bar pulled past its peak: the load–displacement curve on COMM_WORLD equals the
+    one on COMM_SELF (serial, on every rank) to 1e-9 relative to the peak load (LU, same steps; the
+    post-peak states amplify round-off, so not 1e-12). The curve rises, peaks and softens."""
+    report_w, curve_w, _ = run_curve(comm)
+    report_s, curve_s, _ = run_curve(MPI.COMM_SELF)
+    assert report_w.completed and report_s.completed
+    assert [r.fraction for r in report_w.records] == [r.fraction for r in report_s.records]
+    peak = np.abs(curve_s[:, 1]).max()
+    np.testing.assert_allclose(curve_w[:, 1], curve_s[:, 1], rtol=0, atol=1e-9 * peak)
+    k = int(np.argmax(curve_s[:, 1]))
+    assert 0 < k < len(curve_s) - 1 and curve_s[-1, 1] < 0.5 * peak
