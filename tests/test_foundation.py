@@ -88,11 +88,12 @@ def test_stepper_cuts_back_and_recovers(comm):
 
 
 def test_stepper_stops_at_min_step_keeping_last_state(comm):
-    """Newton limited to 1 iteration never converges a nonlinear step: the stepper must stop at its
-    minimum step with a report and leave the last converged state (zero load, zero displacement)."""
+    """Newton limited to 1 iteration never converges a nonlinear step (and the snap-back jump is off):
+    the stepper must stop at its minimum step with a report and leave the last converged state (zero
+    load, zero displacement)."""
     scene = tension_scene(comm, stiffening_law(beta=4000.0), SolverOptions(max_iterations=1, rtol=1e-12))
     report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
-                         StepperOptions(initial_step=0.5, min_step=0.1)).run()
+                         StepperOptions(initial_step=0.5, min_step=0.1, jump_iterations=0)).run()
     assert not report.completed
     assert "minimum step" in report.failure
     assert report.final_fraction == 0.0
