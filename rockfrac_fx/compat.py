@@ -180,3 +180,8 @@ def set_dirichlet_values(x: PETSc.Vec, bcs: list[fem.DirichletBC]) -> None:
 def cell_dofs(space: fem.FunctionSpace) -> tuple[np.ndarray, int]:
     """(dof blocks of every local cell, owned then ghost: shape (num_cells, dofs per cell), block size)."""
     return space.dofmap.list, space.dofmap.index_map_bs
+
+
+def form_with_jit_options(expr: ufl.Form, jit_options: dict | None = None) -> fem.Form:
+    """`form` with explicit JIT options, e.g. {"cache_dir": DIR} to time a cold-cache compile (bench/)."""
+    return fem.form(expr, jit_options=jit_options)

@@ -25,7 +25,7 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from rockfrac_fx import compat
-from rockfrac_fx.materials import vmib
+from rockfrac_fx.materials import damage, vmib
 from rockfrac_fx.sphere import get_rule, rule_table
 from rockfrac_fx.validate import ParameterError, check_choice, check_finite_range, check_int_range, run_cli
 
@@ -43,8 +43,16 @@ class PointLaw:
     """
 
     def __init__(self, stress: Callable, constants: dict[str, float] | None = None, state_size: int = 0,
-                 state_update: Callable | None = None):
-        """stress(eps, state, **constants) -> UFL σ; state_update(eps, state, **constants) -> UFL vector."""
+                 state_update: Callable | None = None, numpy_update: Callable | None = None):
+        """stress(eps, state, **constants) -> UFL σ; state_update(eps, state, **constants) -> UFL vector.
+
+        numpy_update(eps, committed, **constant values) -> new state, instead of state_update, for laws
+        whose history is updated in numpy (damage): it is applied before every evaluation, so σ(ε) is the
+        stress of the state reached at ε from the committed one (what the scenes' post-step loop
+        converges to), and commit keeps that state.
+        """
+        if state_update is not None and numpy_update is not None:
+            raise ValueError("give state_update (UFL) or numpy_update, not both")
         cells = np.array([[0, 1, 2, 3]], dtype=np.int64)
         points = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
         self.domain = compat.create_mesh(MPI.COMM_SELF, cells, points)
@@ -59,10 +67,18 @@ class PointLaw:
         self._update = None
         if state_update is not None:
             self._update = fem.Expression(state_update(self.eps, self.state, **self.constants), point)
+        self._numpy_update = numpy_update
+        self._committed = np.zeros(state_size)
         self._cells = np.array([0], dtype=np.int32)
+
+    def _numpy_state(self, eps: np.ndarray) -> np.ndarray:
+        values = {k: float(c.value) for k, c in self.constants.items()}
+        return np.asarray(self._numpy_update(eps, self._committed.copy(), **values), dtype=float)
 
     def _eval(self, expr: fem.Expression, eps: np.ndarray) -> np.ndarray:
         self.eps.value[:] = eps
+        if self._numpy_update is not None:
+            self.state.value[:] = self._numpy_state(eps)
         return expr.eval(self.domain, self._cells)[0]
 
     def stress(self, eps: np.ndarray) -> np.ndarray:
@@ -74,6 +90,9 @@ class PointLaw:
     def commit(self, eps: np.ndarray) -> None:
         if self._update is not None:
             self.state.value[:] = self._eval(self._update, eps)
+        elif self._numpy_update is not None:
+            self._committed = self._numpy_state(eps)
+            self.state.value[:] = self._committed
 
 
 def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool = True,
@@ -95,10 +114,28 @@ def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool =
     return PointLaw(stress, constants, rule.num_directions, update)
 
 
+def damage_point(params: damage.DamageParameters) -> PointLaw:
+    """The damage law at a point (numbers only); the state is D, updated by the scenes' damage_update."""
+    params.check()
+    constants = {k: getattr(params, k) for k in damage.FIELD_NAMES} | {"D_max": params.D_max}
+
+    def stress(eps, state, **p):
+        return damage.stress(eps, state[0], p["E"], p["nu"])
+
+    def update(eps, state, **p):
+        eigs = np.linalg.eigvalsh(eps)[None]
+        return damage.damage_update(eigs, state, **p, tension_onset=params.tension_onset)
+
+    return PointLaw(stress, constants, 1, numpy_update=update)
+
+
 MODELS: dict[str, Callable[[argparse.Namespace], PointLaw]] = {
     "vmib": lambda a: vmib_point(
         vmib.VMIBParameters(E=a.E, nu=a.nu, eps_t=a.eps_t, eps_c=a.eps_c, c=a.c, n=a.n, f_min=a.f_min,
                             allow_high_poisson=a.allow_high_poisson), a.rule, not a.reversible),
+    "damage": lambda a: damage_point(damage.DamageParameters(
+        E=a.E, nu=a.nu, sigma_t=a.sigma_t, sigma_c=a.sigma_c, phi=a.phi, lam=a.lam, D_max=a.d_max,
+        tension_onset=a.tension_onset)),
 }
 
 
@@ -187,6 +224,16 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("--f-min", type=float, default=d.f_min, help="residual bond integrity in [0, 0.1]")
     v.add_argument("--allow-high-poisson", action="store_true", help="accept nu >= 0.25 (r <= 0)")
     v.add_argument("--reversible", action="store_true", help="no bond history (bonds heal on unloading)")
+    g = p.add_argument_group("damage")
+    dd = damage.DamageParameters()
+    g.add_argument("--sigma-t", type=float, default=dd.sigma_t, help="tensile strength [Pa]")
+    g.add_argument("--sigma-c", type=float, default=dd.sigma_c, help="uniaxial compressive strength [Pa]")
+    g.add_argument("--phi", type=float, default=dd.phi, help="friction angle [degrees]")
+    g.add_argument("--lambda", dest="lam", type=float, default=dd.lam,
+                   help="residual strength ratio in (0, 1]")
+    g.add_argument("--d-max", type=float, default=dd.D_max, help="cap on the damage D, in [0, 1)")
+    g.add_argument("--tension-onset", default=dd.tension_onset,
+                   help=f"tensile failure criterion: {', '.join(damage.TENSION_ONSETS)}")
     return p
 
 

@@ -114,3 +114,6 @@ class CombinedHooks:
     def restore(self) -> None:
         for h in self.hooks:
             h.restore()
+
+    def force(self) -> int:
+        return sum(h.force() for h in self.hooks)

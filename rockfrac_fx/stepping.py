@@ -35,6 +35,10 @@ class StepHooks(Protocol):
     def restore(self) -> None:
         """Undo trial changes of the state back to the last committed step."""
 
+    def force(self) -> int:
+        """No equilibrium near the last state: break the critical cells of the current (unconverged)
+        iterate explicitly; number broken (0: nothing to break)."""
+
 
 class NoHooks:
     """Hooks of a scene without history or cutting (linear elasticity)."""
@@ -51,6 +55,9 @@ class NoHooks:
     def restore(self) -> None:
         pass
 
+    def force(self) -> int:
+        return 0
+
 
 @dataclass(frozen=True)
 class StepperOptions:
@@ -64,6 +71,7 @@ class StepperOptions:
     easy_iterations: int = 4         # Newton iterations at or below which a step counts as easy
     max_post_step_passes: int = 10   # bound on re-solves at one load after cutting cells
     accept_at_min_step: bool = True  # at min_step, accept a state `accept` rejects (flagged unstable)
+    max_forced_breaks: int = 20      # at min_step, passes of explicit breaking of critical cells
     jump_iterations: int = 100       # at min_step, a diverged solve is retried one max_step ahead with
     #                                  this many Newton iterations; the state it reaches is accepted,
     #                                  flagged unstable (snap-back); 0 disables
@@ -136,6 +144,35 @@ class LoadStepper:
         ok, why = self.hooks.accept()
         return result, ok, why
 
+    def _recover(self, u: fem.Function, target: float) -> tuple[SolveResult, float, str] | None:
+        """Unstable growth at the minimum step: no equilibrium near the last one at `target`.
+
+        First let the law break its critical cells explicitly (from the last, unconverged iterate)
+        and re-solve at the same load, up to `max_forced_breaks` times; then jump one `max_step`
+        ahead with secant iterations. Returns (result, load fraction, note) or None."""
+        o = self.options
+        broken = 0
+        for attempt in range(o.max_forced_breaks):
+            n = self.hooks.force()
+            self._restore(u)
+            if n == 0:
+                break
+            broken += n
+            self.set_load(target)
+            result = self.solver.solve()
+            if result.converged:
+                return result, target, f"broke {broken} critical cells explicitly ({attempt + 1} passes)"
+        self._restore(u)
+        if o.jump_iterations > 0:
+            jump_target = min(self.fraction + o.max_step, 1.0)
+            self.set_load(jump_target)
+            result = self.solver.solve(o.jump_iterations, secant=True)
+            if result.converged:
+                return result, jump_target, (f"jumped to load fraction {jump_target:.6g} "
+                                             f"({result.iterations} secant iterations)")
+            self._restore(u)
+        return None
+
     def run(self, max_steps: int | None = None) -> StepperReport:
         """Step until the load fraction reaches 1 (or `max_steps`); never raises on divergence."""
         o = self.options
@@ -163,20 +200,14 @@ class LoadStepper:
                     self.log(f"step {self.step + 1}: {note}")
                     break
                 self._restore(u)
-                if at_min and not result.converged and o.jump_iterations > 0:
-                    # Snap-back: no equilibrium near the last one. Jump a full maximum step with more
-                    # Newton iterations and accept where it lands, flagged unstable.
-                    jump_target = min(self.fraction + o.max_step, 1.0)
-                    self.set_load(jump_target)
-                    jump, _, _ = self._solve(o.jump_iterations, secant=True)
-                    if jump.converged:
-                        result, unstable, target, dt = jump, True, jump_target, jump_target - self.fraction
-                        note = (f"unstable: {why} at the minimum step; jumped to load fraction "
-                                f"{jump_target:.6g} (Newton {jump.iterations} iterations)")
-                        self.log(f"step {self.step + 1}: {note}")
+                if at_min and not result.converged:
+                    recovered = self._recover(u, target)
+                    if recovered is not None:
+                        result, target, note = recovered
+                        unstable, dt = True, target - self.fraction
+                        self.log(f"step {self.step + 1}: unstable: {why} at the minimum step; {note}")
                         break
-                    why += f"; the jump to {jump_target:.6g} failed too ({jump.reason_name})"
-                    self._restore(u)
+                    why += "; breaking the critical cells and the jump ahead did not converge either"
                 if at_min:
                     self.set_load(self.fraction)
                     report.failure = (f"step {self.step + 1}: no convergence at load fraction {target:.6g} "

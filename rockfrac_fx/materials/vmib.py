@@ -29,7 +29,7 @@ from dolfinx import fem
 from rockfrac_fx import compat
 from rockfrac_fx.sphere import SphereRule
 from rockfrac_fx.stepping import NoHooks
-from rockfrac_fx.validate import check_finite_range
+from rockfrac_fx.validate import ParameterError, check_finite_range
 
 
 @dataclass(frozen=True)
@@ -139,13 +139,19 @@ class VMIB:
     weak_zone, weak_factor: cells whose centroid satisfies weak_zone(x) (x of shape (3, N)) have their
     bond strain scales ε_t, ε_c multiplied by weak_factor — a deterministic flaw that fixes where the
     crack localises (None: uniform).
+    pre_broken: cells whose centroid satisfies pre_broken(x) start with every bond broken (f = f_min):
+    a notch or sawn slot in the VMIB sense. Needs irreversible=True.
     """
 
     name = "vmib"
 
     def __init__(self, params: VMIBParameters, rule: SphereRule, irreversible: bool = True,
-                 max_new_broken: int | None = None, weak_zone=None, weak_factor: float = 0.9):
+                 max_new_broken: int | None = None, weak_zone=None, weak_factor: float = 0.9,
+                 pre_broken=None):
         params.check()
+        if pre_broken is not None and not irreversible:
+            raise ParameterError("pre_broken needs irreversible = True (broken bonds are bond history)")
+        self.pre_broken = pre_broken
         check_finite_range("weak_factor", weak_factor, low=0.0, high=1.0, low_open=True)
         self.weak_zone = weak_zone
         self.weak_factor = weak_factor
@@ -160,6 +166,7 @@ class VMIB:
         return {name: fem.Constant(domain, float(getattr(p, name))) for name in names}
 
     def build(self, domain, eps):
+        self.domain = domain
         self.const = k = self.constants(domain)
         if self.weak_zone is not None:
             scale = fem.Function(compat.dg0_space(domain), name="strength_scale")
@@ -171,11 +178,19 @@ class VMIB:
             space = compat.dg0_space(domain, (self.rule.num_directions,))
             self.kappa_max = fem.Function(space, name="bond_stretch_max")
             history = self.kappa_max
+            if self.pre_broken is not None:
+                centroids = compat.cell_vertex_coordinates(domain).mean(axis=1)
+                broken = self.pre_broken(centroids.T)
+                # κ with exp(−c κ^n) = 1e-12: every bond of these cells fully softened
+                kappa = (np.log(1e12) / self.params.c) ** (1 / self.params.n)
+                self.kappa_max.x.array.reshape(-1, self.rule.num_directions)[broken] = kappa
         sigma = stress(eps, self.rule, **k, history=history)
         self.secant = lambda deps: stress(eps, self.rule, **k, history=history, acting=deps)
         if not self.irreversible:
             return sigma, NoHooks()
-        return sigma, BondHistory(self, domain, eps)
+        self.history = BondHistory(self, domain, eps)
+        self.history.update_integrity()
+        return sigma, self.history
 
 
 class BondHistory:
@@ -188,6 +203,7 @@ class BondHistory:
         self.m = law.rule.num_directions
         self.n_owned = compat.owned_cells(domain)
         self.trial = fem.Function(space)
+        self.integrity = fem.Function(compat.dg0_space(domain), name="bond_integrity")
         k = law.const
         self.expr = compat.expression(stretches(eps, law.rule, k["eps_t"], k["eps_c"], k["n"]), space)
 
@@ -217,6 +233,38 @@ class BondHistory:
     def commit(self) -> None:
         kmax = self.law.kappa_max.x.array
         np.maximum(kmax, self._trial().reshape(-1), out=kmax)
+        self.update_integrity()
+
+    def update_integrity(self) -> None:
+        """Refresh the DG0 output field Σ w f(κ_max)/4π (1 intact, 0 broken)."""
+        c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
+        kappa_max = self.law.kappa_max.x.array.reshape(-1, self.m)
+        self.integrity.x.array[:] = integrity(kappa_max, self.law.rule, c, n)
+
+    @property
+    def broken(self) -> float:
+        """κ at which f = 1e-12: a bond this stretched carries nothing."""
+        c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
+        return (np.log(1e12) / c) ** (1 / n)
+
+    def force(self) -> int:
+        """Break the bonds past the peak in the worst cells of the current iterate (at most
+        max_new_broken, default 5, cells chosen globally by their worst κ, ties by original cell index)."""
+        trial = self._trial()[: self.n_owned]
+        kmax = self.law.kappa_max.x.array.reshape(-1, self.m)
+        worst = trial.max(axis=1)
+        candidates = np.flatnonzero((worst >= self.peak) & (kmax[: self.n_owned].max(axis=1) < self.broken))
+        count = max(1, self.law.max_new_broken or 5)
+        order = candidates[np.argsort(-worst[candidates], kind="stable")][:count]
+        keys = compat.original_cell_index(self.law.domain)[order]
+        offers = self.comm.allgather(list(zip(-worst[order], keys, strict=True)))
+        chosen = sorted(o for rank_offers in offers for o in rank_offers)[:count]
+        mine = order[np.isin(keys, [key for _, key in chosen])]
+        for cell in mine:
+            past = trial[cell] >= self.peak
+            kmax[cell, past] = self.broken
+        self.update_integrity()
+        return len(chosen)
 
     def post_step(self) -> int:
         return 0

@@ -1,0 +1,144 @@
+"""Results people and ParaView can read: VTX time series, history.csv, summary.json, PNG figures.
+
+Every writer flushes after each step and summary.json is replaced atomically (write, then rename), so
+a killed run leaves readable outputs up to its last step. Rank 0 writes the CSV/JSON/PNG files; the
+VTX writers are collective.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+from dolfinx import fem
+from mpi4py import MPI
+
+from rockfrac_fx import compat
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """Write JSON to `path` via a temporary file and a rename (never a half-written file)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=1, default=_json_default)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
+class RunOutput:
+    """The output directory of one run: fields per step, the history table, the summary."""
+
+    def __init__(self, out_dir: str | os.PathLike, comm: MPI.Comm, fields: list[fem.Function],
+                 columns: list[str]):
+        self.dir = Path(out_dir)
+        self.comm = comm
+        self.rank0 = comm.rank == 0
+        if self.rank0:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        comm.barrier()
+        self._writers = []
+        for group in _group_by_space(fields):
+            name = "_".join(f.name for f in group)
+            self._writers.append(compat.vtx_writer(comm, str(self.dir / f"{name}.bp"), group))
+        self.columns = columns
+        self._csv = None
+        if self.rank0:
+            self._csv_file = open(self.dir / "history.csv", "w", newline="")
+            self._csv = csv.DictWriter(self._csv_file, fieldnames=columns)
+            self._csv.writeheader()
+            self._csv_file.flush()
+
+    def write_fields(self, time: float) -> None:
+        for writer in self._writers:
+            writer.write(time)
+
+    def write_row(self, row: dict) -> None:
+        if self._csv is not None:
+            self._csv.writerow({k: row.get(k, "") for k in self.columns})
+            self._csv_file.flush()
+
+    def write_summary(self, summary: dict) -> None:
+        if self.rank0:
+            write_json_atomic(self.dir / "summary.json", summary)
+
+    def close(self) -> None:
+        for writer in self._writers:
+            writer.close()
+        self._writers = []
+        if self._csv is not None:
+            self._csv_file.close()
+            self._csv = None
+
+
+def _group_by_space(fields: list[fem.Function]) -> list[list[fem.Function]]:
+    """VTX needs one element per file: group the fields by their function space's element."""
+    groups: dict[str, list[fem.Function]] = {}
+    for f in fields:
+        groups.setdefault(repr(f.function_space.ufl_element()), []).append(f)
+    return list(groups.values())
+
+
+def plot_curve(path: Path, x: np.ndarray, y: np.ndarray, xlabel: str, ylabel: str, title: str,
+               unstable: np.ndarray | None = None) -> None:
+    """Load–displacement style PNG; unstable steps (snap-back jumps) are marked in red."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    ax.plot(x, y, "-o", ms=2.5, lw=1.2)
+    if unstable is not None and unstable.any():
+        ax.plot(x[unstable], y[unstable], "rx", ms=7, label="unstable (snap-back jump)")
+        ax.legend()
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def gather_cells(domain, mask: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Vertex coordinates (k, 4, 3) and values (k,) of the owned cells in `mask`, gathered on rank 0."""
+    n = compat.owned_cells(domain)
+    coords = compat.cell_vertex_coordinates(domain)[:n][mask[:n]]
+    vals = values[:n][mask[:n]]
+    parts = domain.comm.gather((coords, vals), root=0)
+    if domain.comm.rank != 0:
+        return None
+    return (np.concatenate([p[0] for p in parts]).reshape(-1, 4, 3), np.concatenate([p[1] for p in parts]))
+
+
+def render_cells(path: Path, coords: np.ndarray, values: np.ndarray, bounds: np.ndarray, title: str,
+                 scalar_name: str = "value") -> None:
+    """Off-screen PNG of a set of tetrahedra (e.g. the damaged region) inside the domain's outline."""
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    plotter = pv.Plotter(off_screen=True, window_size=(900, 700))
+    box = pv.Box(bounds=(bounds[0, 0], bounds[1, 0], bounds[0, 1], bounds[1, 1], bounds[0, 2], bounds[1, 2]))
+    plotter.add_mesh(box, style="wireframe", color="black")
+    if len(values):
+        k = len(values)
+        cells = np.hstack([np.full((k, 1), 4), np.arange(4 * k).reshape(k, 4)]).ravel()
+        grid = pv.UnstructuredGrid(cells, np.full(k, pv.CellType.TETRA), coords.reshape(-1, 3))
+        grid.cell_data[scalar_name] = values
+        plotter.add_mesh(grid, scalars=scalar_name, cmap="inferno_r", show_edges=False)
+    plotter.add_text(title, font_size=10)
+    plotter.view_isometric()
+    plotter.screenshot(str(path))
+    plotter.close()

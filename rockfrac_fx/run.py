@@ -1,0 +1,108 @@
+"""Drive a scene through its load steps and write what happened.
+
+A case script builds a `Scene`, then `Run(scene, ...).execute()` steps it with the `LoadStepper`,
+prints progress on rank 0 (step, load, Newton iterations, ETA), writes the fields, one history row and
+the summary every step, and returns the exit code: 0 when the whole load was applied, 3 when the
+stepper stopped (the message says where and why; the last converged state is what was written).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from dolfinx import fem
+
+from rockfrac_fx.output import RunOutput
+from rockfrac_fx.scene import Scene
+from rockfrac_fx.stepping import LoadStepper, StepperOptions, StepRecord
+from rockfrac_fx.validate import EXIT_NOT_CONVERGED
+
+STEP_COLUMNS = ["step", "load", "fraction", "increment", "newton_iterations", "linear_iterations",
+                "cutbacks", "post_step_passes", "changes", "unstable", "note"]
+
+
+def log0(comm, message: str) -> None:
+    if comm.rank == 0:
+        print(message, flush=True)
+
+
+class Run:
+    """One run of a scene: stepping, per-step observables, outputs and the summary."""
+
+    def __init__(
+        self,
+        scene: Scene,
+        out_dir: str | Path,
+        stepper_options: StepperOptions,
+        fields: list[fem.Function],
+        observables: dict[str, Callable[[], float]],
+        parameters: dict,
+        load_scale: float = 1.0,
+        load_name: str = "load",
+        on_step: Callable[[StepRecord], None] | None = None,
+    ):
+        self.scene = scene
+        self.comm = scene.domain.comm
+        self.observables = observables
+        self.parameters = parameters
+        self.load_scale = load_scale
+        self.load_name = load_name
+        self.on_step = on_step
+        self.output = RunOutput(out_dir, self.comm, fields, STEP_COLUMNS + list(observables))
+        self.rows: list[dict] = []
+        self.stepper = LoadStepper(scene.solver, scene.set_load, scene.hooks, stepper_options,
+                                   on_step=self._record, load_scale=load_scale,
+                                   log=lambda m: log0(self.comm, m))
+
+    def _record(self, record: StepRecord) -> None:
+        if self.on_step is not None:
+            self.on_step(record)
+        row = {k: getattr(record, k) for k in STEP_COLUMNS}
+        row |= {name: fn() for name, fn in self.observables.items()}
+        self.rows.append(row)
+        self.output.write_row(row)
+        self.output.write_fields(float(record.step))
+
+    def column(self, name: str) -> np.ndarray:
+        return np.array([row[name] for row in self.rows], dtype=float)
+
+    def execute(self, max_steps: int | None = None, extra_summary: Callable[[], dict] | None = None) -> int:
+        """Step to the full load; write summary.json; return the exit code (0 done, 3 stopped)."""
+        start = time.perf_counter()
+        self.output.write_fields(0.0)
+        report = self.stepper.run(max_steps=max_steps)
+        summary = {
+            "scene": self.scene.name,
+            "completed": report.completed,
+            "final_fraction": report.final_fraction,
+            f"final_{self.load_name}": report.final_fraction * self.load_scale,
+            "steps": len(report.records),
+            "unstable_steps": report.unstable_steps,
+            "failure": report.failure,
+            "ranks": self.comm.size,
+            "wall_time_s": time.perf_counter() - start,
+            "parameters": self.parameters,
+            "outputs": {"history": "history.csv", "fields": [p.name for p in self.output.dir.glob("*.bp")]},
+        }
+        if report.last_result is not None and not report.completed:
+            r = report.last_result
+            summary["last_solve"] = {"snes_reason": r.reason_name, "ksp_reason": r.ksp_reason_name,
+                                     "iterations": r.iterations, "residual_norm": r.residual_norm}
+        if extra_summary is not None:
+            summary |= extra_summary()
+        self.output.write_summary(summary)
+        self.output.close()
+        self.summary = summary
+        if report.unstable_steps:
+            log0(self.comm, f"unstable growth (snap-back) at steps {report.unstable_steps}: see history.csv")
+        if not report.completed and max_steps is None:
+            if self.comm.rank == 0:
+                print(f"error: {report.failure}; last converged state written to {self.output.dir}",
+                      file=sys.stderr, flush=True)
+            return EXIT_NOT_CONVERGED
+        log0(self.comm, f"done: outputs in {self.output.dir}")
+        return 0
