@@ -57,8 +57,11 @@ class Point:
         d = np.linalg.norm(x - np.asarray(self.xyz), axis=1) if x.size else np.array([np.inf])
         best = domain.comm.allreduce(float(d.min()), op=MPI.MIN)
         tol = 1e-9 * _diameter(domain) + best
-        return fem.locate_dofs_geometrical(
-            space.sub(component), lambda p: np.linalg.norm(p.T - np.asarray(self.xyz), axis=1) <= tol)
+        sub = space.sub(component)
+        collapsed, _ = sub.collapse()
+        dofs = fem.locate_dofs_geometrical(
+            (sub, collapsed), lambda p: np.linalg.norm(p.T - np.asarray(self.xyz), axis=1) <= tol)
+        return dofs[0]
 
 
 def bounding_box(domain: mesh.Mesh) -> tuple[np.ndarray, np.ndarray]:

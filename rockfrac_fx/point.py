@@ -189,16 +189,19 @@ def drive(law: PointLaw, path: str, max_strain: float, steps: int) -> dict:
 
 
 def peak(strain: np.ndarray, stress: np.ndarray) -> dict:
-    """Largest |stress| along the path, refined by a parabola through the three samples around it."""
+    """Largest |stress| along the path. At a smooth maximum (both neighbours drop by comparable
+    amounts) it is refined by the parabola through the three samples; at a brittle drop the sample
+    itself is reported, since a parabola would overshoot."""
     k = int(np.argmax(np.abs(stress)))
     s, y = float(strain[k]), float(stress[k])
     if 0 < k < len(stress) - 1:
         (x0, x1, x2), (y0, y1, y2) = strain[k - 1:k + 2], stress[k - 1:k + 2]
-        h = x1 - x0
+        drops = np.abs([y1 - y0, y1 - y2])
+        smooth = drops.min() >= 0.1 * drops.max() and np.isclose(x2 - x1, x1 - x0)
         denom = y0 - 2 * y1 + y2
-        if denom != 0.0 and np.isclose(x2 - x1, h):
+        if smooth and denom != 0.0:
             t = 0.5 * (y0 - y2) / denom
-            s, y = float(x1 + t * h), float(y1 - 0.25 * (y0 - y2) * t)
+            s, y = float(x1 + t * (x1 - x0)), float(y1 - 0.25 * (y0 - y2) * t)
     return {"strain": s, "stress": y}
 
 

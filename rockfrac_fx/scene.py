@@ -14,6 +14,7 @@ import ufl
 from dolfinx import fem, mesh
 
 from rockfrac_fx import compat
+from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import BoundaryConditions, Displacement, Fixed
 from rockfrac_fx.materials.elastic import strain
 from rockfrac_fx.solver import NewtonSolver, SolverOptions
@@ -53,6 +54,7 @@ class Scene:
         hooks: list[StepHooks] | None = None,
         load_callbacks: list[Callable[[float], None]] | None = None,
         name: str = "scene",
+        epm: ElementPartition | None = None,
     ):
         self.domain = domain
         self.name = name
@@ -62,8 +64,13 @@ class Scene:
         self.eps = strain(self.u)
         self.sigma, law_hooks = law.build(domain, self.eps)
         self.dx = ufl.Measure("dx", domain=domain, metadata=CELL_QUADRATURE)
-        F = ufl.inner(self.sigma, strain(self.v)) * self.dx
+        self.epm = epm if epm is not None and epm.active else None
+        bulk = 1 if self.epm is None else self.epm.bulk_factor()
+        F = ufl.inner(bulk * self.sigma, strain(self.v)) * self.dx
         extras = [e for e in (term.residual(self.u, self.v) for term in terms or []) if e is not None]
+        if self.epm is not None:
+            extras.append(self.epm.residual(self.u, self.v, self.dx))
+            self.epm.bind(self.sigma, getattr(law_hooks, "cut_candidates", None))
         for extra in extras:
             F = F + extra
         self.residual = F
@@ -71,13 +78,14 @@ class Scene:
         J_secant = None
         if getattr(law, "secant", None) is not None:   # laws with a secant operator: robust fallback
             du = ufl.TrialFunction(self.space)
-            J_secant = ufl.inner(law.secant(strain(du)), strain(self.v)) * self.dx
+            J_secant = ufl.inner(bulk * law.secant(strain(du)), strain(self.v)) * self.dx
             for extra in extras:
                 J_secant = J_secant + ufl.derivative(extra, self.u, du)
         self.solver = NewtonSolver(F, self.u, self.boundary.bcs, solver_options, prefix=f"{name}_",
                                    J_secant=J_secant)
-        self.hooks = CombinedHooks([law_hooks, *(hooks or [])])
-        self._load_callbacks = load_callbacks or []
+        epm_hooks = [self.epm] if self.epm is not None else []
+        self.hooks = CombinedHooks([law_hooks, *epm_hooks, *(hooks or [])])
+        self._load_callbacks = (load_callbacks or []) + [h.set_load for h in epm_hooks]
         self._reaction_forms = self.boundary.reaction_forms(F, self.v)
 
     def set_load(self, fraction: float) -> None:

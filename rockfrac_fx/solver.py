@@ -31,7 +31,9 @@ class SolverOptions:
 
     linear_solver: str = "lu"
     rtol: float = 1e-9          # Newton relative residual tolerance
-    atol: float = 1e-10         # Newton absolute residual tolerance (residual units: force)
+    atol: float = 0.0           # Newton absolute residual tolerance [force]; never below the
+    #                             round-off floor atol_scale × (largest initial residual seen so far)
+    atol_scale: float = 1e-12
     stol: float = 0.0           # step tolerance (0: off, so convergence is decided by the residual)
     max_iterations: int = 30
     ksp_rtol: float = 1e-10
@@ -92,6 +94,7 @@ class NewtonSolver:
         self.b = compat.create_vector(self.L)
         self.x = compat.petsc_vec(u).duplicate()
         self.prefix = prefix or f"rockfrac_{next(_prefix_counter)}_"
+        self.force_scale = 0.0
         if self.options.linear_solver != "lu":
             self.A.setNearNullSpace(compat.rigid_body_modes(u.function_space))
         self.snes = self._create_snes()
@@ -124,11 +127,19 @@ class NewtonSolver:
                 settings |= {"ksp_gmres_restart": 200}
         for key, value in settings.items():
             opts.setValue(self.prefix + key, value)
+        snes.setMonitor(self._monitor)
         snes.setFunction(self._residual, self.b)
         snes.setJacobian(self._jacobian, self.A, self.A)
         snes.setFromOptions()
         snes.getKSP().setFromOptions()
         return snes
+
+    def _monitor(self, snes: PETSc.SNES, iteration: int, norm: float) -> None:
+        """Keep the absolute tolerance at the round-off floor of the problem's force scale: a re-solve
+        after a small change starts from a tiny residual that rtol alone could never reduce."""
+        if iteration == 0 and norm > self.force_scale:
+            self.force_scale = norm
+            snes.setTolerances(atol=max(self.options.atol, self.options.atol_scale * norm))
 
     def _residual(self, snes: PETSc.SNES, x: PETSc.Vec, b: PETSc.Vec) -> None:
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)

@@ -249,12 +249,12 @@ class BondHistory:
 
     def force(self) -> int:
         """Break the bonds past the peak in the worst cells of the current iterate (at most
-        max_new_broken, default 5, cells chosen globally by their worst κ, ties by original cell index)."""
+        max_new_broken, default 1, cells chosen globally by their worst κ, ties by original cell index)."""
         trial = self._trial()[: self.n_owned]
         kmax = self.law.kappa_max.x.array.reshape(-1, self.m)
         worst = trial.max(axis=1)
         candidates = np.flatnonzero((worst >= self.peak) & (kmax[: self.n_owned].max(axis=1) < self.broken))
-        count = max(1, self.law.max_new_broken or 5)
+        count = max(1, self.law.max_new_broken or 1)
         order = candidates[np.argsort(-worst[candidates], kind="stable")][:count]
         keys = compat.original_cell_index(self.law.domain)[order]
         offers = self.comm.allgather(list(zip(-worst[order], keys, strict=True)))
@@ -265,6 +265,13 @@ class BondHistory:
             kmax[cell, past] = self.broken
         self.update_integrity()
         return len(chosen)
+
+    def cut_candidates(self, f_cut: float = 0.01) -> np.ndarray:
+        """Owned cells whose worst bond is fully softened (f ≤ f_cut): the EPM cuts them."""
+        c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
+        kappa_cut = (-np.log(f_cut) / c) ** (1 / n)
+        kmax = self.law.kappa_max.x.array.reshape(-1, self.m)[: self.n_owned]
+        return np.flatnonzero(kmax.max(axis=1) >= kappa_cut)
 
     def post_step(self) -> int:
         return 0

@@ -1,0 +1,770 @@
+"""The speed/accuracy trade of the VMIB sphere rule, measured.
+
+    bin/fx python3 bench/sphere_rules.py            # full run (~10-15 min on a 2-core machine)
+    bin/fx python3 bench/sphere_rules.py --quick    # smoke run (3 small rules, small mesh, ~30 s)
+    make bench
+
+For every shipped sphere rule (all of `rule_names()` plus a few product rules) it measures
+
+1. accuracy -- the peak stress of a material point (rockfrac_fx.point.vmib_point + drive, the compiled
+   UFL law the scenes assemble) on the paths uniaxial-strain, uniaxial-stress and shear (its first,
+   shallow peak: see PATH_RANGE), as relative errors against a high-order reference; and the anisotropy: the spread of the uniaxial peaks over
+   several loading directions (the strain path rotated through `Rotated`, a PointLaw wrapper that feeds
+   R ε Rᵀ to the law and returns Rᵀ σ R), since a finite rule makes VMIB slightly anisotropic;
+2. speed -- the time to assemble the VMIB Jacobian on a box mesh (meshes.box.box_mesh, one quadrature
+   point per cell, uniaxial strain 0.8 ε_t so that every bond is active, the irreversible history field
+   of VMIB.build), as the median of repeated assemblies, per cell-direction, and as a ratio to the linear
+   elastic Jacobian on the same mesh, timed interleaved with it; the form compile time is measured
+   separately with a fresh (empty) JIT cache directory so that a warm cache cannot hide it.
+
+The references (up to 9,216 directions) are far too large to compile as UFL, so they are evaluated by
+`NumpyVMIB`, a NumPy transcription of the same formulas (rockfrac_fx.materials.vmib), driven by the same
+`drive`. The transcription is checked against the UFL law on every benchmarked rule (the peaks must agree
+to ~1e-10) and the reference against a larger one (convergence). The shear path needs a special
+reference: its integrand jumps where ε_n changes sign (ε_b switches from ε_t to ε_c, paper eq. 2 as
+written), i.e. on the planes x = 0 and y = 0, so plain product rules converge only like 1/n there. The
+shear reference is a product rule split at those planes (Gauss-Legendre in φ on each quadrant), which
+converges spectrally.
+
+Outputs: bench/results/sphere_rules.json (every number, machine, date), docs/sphere_rules.md (table and
+recommendation, written by this script) and docs/sphere_rules.png (error vs cost). Serial only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:  # `python3 bench/sphere_rules.py` from anywhere
+    sys.path.insert(0, str(REPO))
+
+PATHS = ("uniaxial-strain", "uniaxial-stress", "shear")
+UNIAXIAL = ("uniaxial-strain", "uniaxial-stress")
+# first maximum strain tried (units of ε_t) and strain increment (units of ε_t) per path
+# Shear: VMIB (with ε_c = 10 ε_t) hardly softens in pure shear -- the stress reaches a shallow first
+# peak near γ_xy ≈ 3.5 ε_t, dips by 0.3 %, then rises for good as the compressed bonds (strain scale ε_c)
+# take over -- so its measure is that first peak, searched for up to 5 ε_t only.
+PATH_RANGE = {"uniaxial-strain": 2.0, "uniaxial-stress": 1.6, "shear": 5.0}
+PATH_STEP = {"uniaxial-strain": 0.005, "uniaxial-stress": 0.005, "shear": 0.01}
+
+FULL_RULES = None  # None: every rule of rule_names() ...
+FULL_PRODUCTS = ["product-4x8", "product-6x12", "product-8x16"]  # ... plus these
+QUICK_RULES = ["lebedev-6", "lebedev-14", "bazant-oh-21"]
+
+# Loading directions of the anisotropy study (normalised below). The fixed rules are invariant under the
+# octahedral group, so x, y and z are equivalent for them; the product rules have their axis along z.
+DIRECTIONS = {
+    "x": (1.0, 0.0, 0.0),
+    "z": (0.0, 0.0, 1.0),
+    "xy": (1.0, 1.0, 0.0),
+    "xz": (1.0, 0.0, 1.0),
+    "xyz": (1.0, 1.0, 1.0),
+    "123": (1.0, 2.0, 3.0),
+    "generic": (0.31, -0.72, 0.55),
+}
+QUICK_DIRECTIONS = ["x", "xyz"]
+
+
+# --------------------------------------------------------------------------------------------------
+# Material-point drivers
+# --------------------------------------------------------------------------------------------------
+
+
+def frame(direction) -> np.ndarray:
+    """Rotation R (columns an orthonormal right-handed frame) with R e_x = direction/|direction|."""
+    n = np.asarray(direction, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    a = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    t1 = a - (a @ n) * n
+    t1 /= np.linalg.norm(t1)
+    return np.column_stack([n, t1, np.cross(n, t1)])
+
+
+class Rotated:
+    """A point law seen in a rotated frame: local strain ε' ↦ global R ε' Rᵀ, stress σ' = Rᵀ σ R.
+
+    Has the stress/tangent/commit interface `rockfrac_fx.point.drive` uses, so drive(Rotated(law, R), path)
+    loads the material along R e_x (uniaxial paths) instead of e_x.
+    """
+
+    def __init__(self, law, R: np.ndarray):
+        self.law = law
+        self.R = np.asarray(R, dtype=np.float64)
+
+    def _global(self, eps: np.ndarray) -> np.ndarray:
+        return self.R @ eps @ self.R.T
+
+    def stress(self, eps: np.ndarray) -> np.ndarray:
+        return self.R.T @ self.law.stress(self._global(eps)) @ self.R
+
+    def tangent(self, eps: np.ndarray) -> np.ndarray:
+        R = self.R
+        return np.einsum("ai,bj,ck,dl,abcd->ijkl", R, R, R, R, self.law.tangent(self._global(eps)),
+                         optimize=True)
+
+    def commit(self, eps: np.ndarray) -> None:
+        self.law.commit(self._global(eps))
+
+
+def reset(law) -> None:
+    """Back to the virgin state (κ_max = 0): a PointLaw, a NumpyVMIB or a Rotated one."""
+    if isinstance(law, Rotated):
+        reset(law.law)
+    elif isinstance(law, NumpyVMIB):
+        law.kappa_max[:] = 0.0
+    elif getattr(law, "state", None) is not None:
+        law.state.value[:] = 0.0
+
+
+class NumpyVMIB:
+    """NumPy transcription of rockfrac_fx.materials.vmib.stress with the bond history of vmib_point.
+
+    Any rule given as (directions, weights) with Σ w = 4π over an even integrand: a halved rule with
+    doubled weights or a full one. The tangent is a central difference (drive only needs it for the
+    Newton iteration of the lateral strains of uniaxial-stress, whose converged point does not depend on it).
+    """
+
+    def __init__(self, params, directions: np.ndarray, weights: np.ndarray, fd_step: float = 1e-4):
+        from rockfrac_fx.materials.vmib import bond_stiffness
+
+        self.p = params
+        self.D = np.asarray(directions, dtype=np.float64)
+        self.W = np.asarray(weights, dtype=np.float64)
+        self.k, self.r = bond_stiffness(params.E, params.nu)
+        self.kappa_max = np.zeros(self.W.shape)
+        self.h = fd_step * params.eps_t
+        pert = []
+        for a in range(3):
+            for b in range(a, 3):
+                d = np.zeros((3, 3))
+                d[a, b] = d[b, a] = self.h
+                pert.append((a, b, d))
+        self._pert = pert
+        self._dpert = np.array([d for _, _, d in pert])
+
+    def _kinematics(self, eps: np.ndarray):
+        """eps (B, 3, 3) -> ε_n (B, m), γ (B, m, 3), q (B, m)."""
+        p = self.p
+        ex = np.einsum("bij,mj->bmi", eps, self.D)
+        en = np.einsum("bmi,mi->bm", ex, self.D)
+        g = ex - en[..., None] * self.D
+        g2 = np.einsum("bmi,bmi->bm", g, g)
+        eb = np.where(en >= 0.0, p.eps_t, p.eps_c)
+        q = (np.abs(en) / eb) ** p.n + (g2 / eb**2) ** p.n
+        return en, g, q
+
+    def _stress(self, eps: np.ndarray) -> np.ndarray:
+        en, g, q = self._kinematics(eps)
+        q = np.maximum(q, self.kappa_max**self.p.n)
+        wf = self.W * np.exp(-self.p.c * q)
+        s = self.k * np.einsum("bm,mi,mj->bij", wf * en, self.D, self.D)
+        sg = np.einsum("bm,mi,bmj->bij", wf, self.D, g)
+        return s + 0.5 * self.r * (sg + np.swapaxes(sg, 1, 2))
+
+    def stress(self, eps: np.ndarray) -> np.ndarray:
+        return self._stress(np.asarray(eps)[None])[0]
+
+    def tangent(self, eps: np.ndarray) -> np.ndarray:
+        eps = np.asarray(eps)
+        s = self._stress(np.concatenate([eps + self._dpert, eps - self._dpert]))
+        n = len(self._pert)
+        C = np.zeros((3, 3, 3, 3))
+        for i, (a, b, _) in enumerate(self._pert):
+            ds = (s[i] - s[n + i]) / (2.0 * self.h)
+            if a == b:
+                C[:, :, a, b] = ds
+            else:  # drive adds C[..., a, b] + C[..., b, a] for the symmetric strain pair
+                C[:, :, a, b] = C[:, :, b, a] = 0.5 * ds
+        return C
+
+    def commit(self, eps: np.ndarray) -> None:
+        _, _, q = self._kinematics(np.asarray(eps)[None])
+        np.maximum(self.kappa_max, q[0] ** (1.0 / self.p.n), out=self.kappa_max)
+
+
+def split_product_rule(n_theta: int, n_phi: int) -> SimpleNamespace:
+    """Full product rule: Gauss-Legendre in cos θ × Gauss-Legendre in φ on each quadrant (n_phi/4 each).
+
+    The panel boundaries φ = 0, π/2, π, 3π/2 are the planes x = 0 and y = 0 where the shear path's
+    integrand jumps, so the rule converges spectrally on it (a plain product rule: like 1/n).
+    """
+    if n_phi % 4:
+        raise ValueError("n_phi must be a multiple of 4")
+    z, wz = np.polynomial.legendre.leggauss(n_theta)
+    t, wt = np.polynomial.legendre.leggauss(n_phi // 4)
+    phi = np.concatenate([k * math.pi / 2 + (t + 1) * math.pi / 4 for k in range(4)])
+    wphi = np.tile(wt * math.pi / 4, 4)
+    Z, P = np.meshgrid(z, phi, indexing="ij")
+    s = np.sqrt(1.0 - Z**2)
+    dirs = np.column_stack([(s * np.cos(P)).ravel(), (s * np.sin(P)).ravel(), Z.ravel()])
+    return SimpleNamespace(name=f"split-product-{n_theta}x{n_phi}", directions=dirs,
+                           weights=np.outer(wz, wphi).ravel(), num_directions=dirs.shape[0])
+
+
+def reference_rule(name: str):
+    if name.startswith("split-product-"):
+        n_theta, n_phi = (int(v) for v in name.removeprefix("split-product-").split("x"))
+        return split_product_rule(n_theta, n_phi)
+    from rockfrac_fx.sphere import get_rule
+
+    return get_rule(name)
+
+
+def first_peak(strain: np.ndarray, stress: np.ndarray) -> dict | None:
+    """The first local maximum of |stress| (the strength), refined by `rockfrac_fx.point.peak`; or None."""
+    from rockfrac_fx.point import peak
+
+    y = np.abs(np.asarray(stress))
+    for k in range(1, len(y) - 1):
+        if y[k] >= y[k - 1] and y[k] > y[k + 1]:
+            return peak(np.asarray(strain[k - 1:k + 2]), np.asarray(stress[k - 1:k + 2]))
+    return None
+
+
+def measure(law, path: str, eps_t: float, step: float, direction=None) -> dict:
+    """The measured stress of `path`, loaded along `direction` (default e_x), from rockfrac_fx.point.drive.
+
+    The first peak (the strength). The strain increment is fixed (step·ε_t); the range starts at
+    PATH_RANGE and shrinks when the uniaxial-stress Newton fails past the peak, or grows when no peak is
+    inside it -- except in shear, which hardens for good past 5 ε_t: a rule without a shear peak there
+    reports its largest stress up to 5 ε_t, flagged "no_peak".
+    """
+    from rockfrac_fx.point import drive
+
+    h = step * eps_t
+    driven = law if direction is None else Rotated(law, frame(direction))
+    steps = int(round(PATH_RANGE[path] / step))
+    for _ in range(12):
+        reset(law)
+        try:
+            r = drive(driven, path, steps * h, steps)
+        except RuntimeError:  # no lateral-stress-free state found well past the peak: stop earlier
+            steps = int(steps * 0.85)
+            continue
+        pk = first_peak(np.array(r["strain"]), np.array(r["stress"]))
+        if pk is None and path == "shear":
+            k = int(np.argmax(np.abs(r["stress"])))
+            return {"stress": r["stress"][k], "strain": r["strain"][k], "steps": steps, "no_peak": True}
+        if pk is None:
+            steps = int(steps * 1.3) + 2
+            continue
+        return {"stress": pk["stress"], "strain": pk["strain"], "steps": steps, "max_strain": steps * h}
+    raise RuntimeError(f"{path}: could not bracket the peak (direction {direction})")
+
+
+# --------------------------------------------------------------------------------------------------
+# Accuracy
+# --------------------------------------------------------------------------------------------------
+
+
+def references(cfg, params, log) -> dict:
+    """Reference peaks (NumPy twin on large rules), with their convergence and isotropy checks."""
+    out = {}
+    for path in PATHS:
+        names = cfg.ref_shear if path == "shear" else cfg.ref_uniaxial
+        levels = []
+        for name in names:
+            rule = reference_rule(name)
+            t = time.perf_counter()
+            pk = measure(NumpyVMIB(params, rule.directions, rule.weights), path, params.eps_t,
+                            PATH_STEP[path])
+            levels.append({"rule": name, "directions": int(rule.directions.shape[0]), "peak": pk,
+                           "seconds": time.perf_counter() - t})
+            log(f"  reference {path:16s} {name:22s} peak {pk['stress']:.10g} Pa "
+                f"({time.perf_counter() - t:.1f} s)")
+        ref = levels[0]["peak"]["stress"]
+        spread = max(abs(lv["peak"]["stress"] - ref) for lv in levels[1:]) / abs(ref)
+        out[path] = {"rule": names[0], "peak_stress": ref, "peak_strain": levels[0]["peak"]["strain"],
+                     "levels": levels, "convergence": spread}
+    # isotropy of the reference itself (it must not show the anisotropy we measure)
+    rule = reference_rule(cfg.ref_uniaxial[0])
+    twin = NumpyVMIB(params, rule.directions, rule.weights)
+    for path in UNIAXIAL:
+        dirs = cfg.ref_iso_directions[path]
+        vals = {d: measure(twin, path, params.eps_t, PATH_STEP[path], DIRECTIONS[d])["stress"]
+                for d in dirs}
+        ref = out[path]["peak_stress"]
+        vals["x"] = ref
+        out[path]["directions"] = vals
+        out[path]["anisotropy"] = (max(vals.values()) - min(vals.values())) / abs(ref)
+        log(f"  reference {path:16s} anisotropy over {sorted(vals)}: {out[path]['anisotropy']:.2e}")
+    return out
+
+
+def accuracy(name: str, cfg, params, refs: dict, log) -> dict:
+    from rockfrac_fx.point import vmib_point
+    from rockfrac_fx.sphere import get_rule
+
+    rule = get_rule(name)
+    et = params.eps_t
+    t = time.perf_counter()
+    law = vmib_point(params, name)
+    build = time.perf_counter() - t
+    res = {"point_law_build_s": build, "paths": {}}
+    for path in PATHS:
+        ref = refs[path]["peak_stress"]
+        pk = measure(law, path, et, PATH_STEP[path])
+        fine = measure(law, path, et, PATH_STEP[path] / 2)  # steps doubled: refinement check
+        entry = {"peak_stress": pk["stress"], "peak_strain": pk["strain"], "steps": pk["steps"],
+                 "error": (pk["stress"] - ref) / ref,
+                 "refinement": abs(fine["stress"] - pk["stress"]) / abs(ref)}
+        twin = NumpyVMIB(params, rule.directions, rule.weights)
+        entry["numpy_twin_peak"] = measure(twin, path, et, PATH_STEP[path])["stress"]
+        entry["numpy_twin_discrepancy"] = abs(entry["numpy_twin_peak"] - pk["stress"]) / abs(ref)
+        if path in UNIAXIAL:
+            vals = {"x": pk["stress"]}
+            for d in cfg.directions:
+                if d != "x":
+                    vals[d] = measure(law, path, et, PATH_STEP[path], DIRECTIONS[d])["stress"]
+            entry["directions"] = vals
+            entry["direction_errors"] = {d: (v - ref) / ref for d, v in vals.items()}
+            entry["anisotropy"] = (max(vals.values()) - min(vals.values())) / abs(ref)
+            entry["worst_error"] = max(abs(e) for e in entry["direction_errors"].values())
+        res["paths"][path] = entry
+    res["worst_uniaxial_error"] = max(res["paths"][p]["worst_error"] for p in UNIAXIAL)
+    return res
+
+
+# --------------------------------------------------------------------------------------------------
+# Speed
+# --------------------------------------------------------------------------------------------------
+
+
+class AssemblyBench:
+    """Box mesh, uniaxial strain 0.8 ε_t, and the elastic baseline Jacobian, shared by all rules."""
+
+    def __init__(self, nodes: int, params, fresh_compile: bool):
+        import ufl
+        from dolfinx import fem
+        from mpi4py import MPI
+
+        from meshes.box import box_mesh
+        from rockfrac_fx import compat
+        from rockfrac_fx.materials import elastic
+        from rockfrac_fx.scene import CELL_QUADRATURE
+
+        self.params = params
+        self.fresh_compile = fresh_compile
+        self.domain = box_mesh(MPI.COMM_WORLD, (1.0, 1.0, 1.0), (nodes, nodes, nodes))
+        self.cells = compat.owned_cells(self.domain)
+        self.space = compat.vector_space(self.domain)
+        self.u = fem.Function(self.space)
+        e0 = 0.8 * params.eps_t
+        self.u.interpolate(lambda x: np.vstack([e0 * x[0], 0.0 * x[1], 0.0 * x[2]]))
+        self.eps = elastic.strain(self.u)
+        self.v = ufl.TestFunction(self.space)
+        self.du = ufl.TrialFunction(self.space)
+        self.dx = ufl.Measure("dx", domain=self.domain, metadata=CELL_QUADRATURE)
+        sigma = elastic.stress(self.eps, fem.Constant(self.domain, params.E), fem.Constant(self.domain, params.nu))
+        self.elastic, self.elastic_compile = self._compile(sigma)
+        self.A_el = compat.create_matrix(self.elastic)
+
+    def _jacobian(self, sigma):
+        import ufl
+
+        from rockfrac_fx.materials.elastic import strain
+
+        F = ufl.inner(sigma, strain(self.v)) * self.dx
+        return ufl.derivative(F, self.u, self.du)
+
+    def _compile(self, sigma):
+        from rockfrac_fx import compat
+
+        J = self._jacobian(sigma)
+        if not self.fresh_compile:
+            t = time.perf_counter()
+            a = compat.form(J)
+            return a, {"seconds": time.perf_counter() - t, "cache": "warm (default cache dir)"}
+        tmp = tempfile.mkdtemp(prefix="rockfrac-bench-jit-")
+        try:
+            t = time.perf_counter()
+            a = compat.form_with_jit_options(J, {"cache_dir": tmp})
+            seconds = time.perf_counter() - t
+            c_bytes = sum(p.stat().st_size for p in Path(tmp).rglob("*.c"))
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)  # the compiled module stays loaded
+        return a, {"seconds": seconds, "cache": "fresh (empty cache dir)", "c_source_bytes": c_bytes}
+
+    def _time(self, A, a) -> float:
+        from rockfrac_fx import compat
+
+        t = time.perf_counter()
+        compat.assemble_matrix(A, a, [])
+        return time.perf_counter() - t
+
+    def run(self, rule, repeats: int) -> dict:
+        from rockfrac_fx import compat
+        from rockfrac_fx.materials.vmib import VMIB
+
+        t = time.perf_counter()
+        law = VMIB(self.params, rule, irreversible=True)
+        sigma, hooks = law.build(self.domain, self.eps)
+        hooks.commit()  # κ_max = the stretches of the current strain, as after a converged step
+        build = time.perf_counter() - t
+        a, comp = self._compile(sigma)
+        t = time.perf_counter()
+        A = compat.create_matrix(a)
+        create = time.perf_counter() - t
+        first = self._time(A, a)
+        self._time(self.A_el, self.elastic)  # warm-up
+        vm, el = [], []
+        for _ in range(repeats):  # interleaved, so that drifts of the machine hit both alike
+            el.append(self._time(self.A_el, self.elastic))
+            vm.append(self._time(A, a))
+        norm = A.norm()
+        if not math.isfinite(norm):
+            raise RuntimeError(f"{rule.name}: the assembled VMIB Jacobian is not finite")
+        m = rule.num_directions
+        t_vm, t_el = float(np.median(vm)), float(np.median(el))
+        A.destroy()
+        return {"cells": self.cells, "history_and_law_build_s": build, "compile": comp,
+                "create_matrix_s": create, "first_assembly_s": first, "assembly_s": vm, "elastic_s": el,
+                "median_s": t_vm, "elastic_median_s": t_el, "ratio_to_elastic": t_vm / t_el,
+                "ns_per_cell_direction": t_vm / (self.cells * m) * 1e9,
+                "net_ns_per_cell_direction": (t_vm - t_el) / (self.cells * m) * 1e9,
+                "matrix_norm": norm}
+
+
+# --------------------------------------------------------------------------------------------------
+# Reports
+# --------------------------------------------------------------------------------------------------
+
+
+def machine_info() -> dict:
+    import basix
+    import dolfinx
+    import ffcx
+    import ufl
+    from dolfinx import jit
+    from petsc4py import PETSc
+
+    cpu = ""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    gcc = ""
+    with contextlib.suppress(OSError, subprocess.SubprocessError):
+        gcc = subprocess.run(["gcc", "--version"], capture_output=True, text=True, timeout=10).stdout
+        gcc = gcc.splitlines()[0] if gcc else ""
+    opts = jit.get_options()
+    return {"cpu": cpu, "cpu_count": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "dolfinx": dolfinx.__version__, "ffcx": ffcx.__version__,
+            "ufl": ufl.__version__, "basix": basix.__version__, "numpy": np.__version__,
+            "petsc": ".".join(str(v) for v in PETSc.Sys.getVersion()), "gcc": gcc,
+            "jit_compile_args": list(opts.get("cffi_extra_compile_args") or [])}
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:+.3g} %" if abs(x) >= 5e-7 else f"{100 * x:+.1e} %"
+
+
+def _apct(x: float) -> str:
+    return f"{100 * x:.2g} %" if abs(x) >= 5e-7 else f"{100 * x:.1e} %"
+
+
+def cheapest_below(rows: list[dict], key, threshold: float):
+    ok = [r for r in rows if key(r) < threshold]
+    return min(ok, key=lambda r: r["speed"]["ratio_to_elastic"]) if ok else None
+
+
+def pareto(rows: list[dict]) -> list[dict]:
+    front = []
+    for r in sorted(rows, key=lambda r: r["speed"]["ratio_to_elastic"]):
+        if not front or r["accuracy"]["worst_uniaxial_error"] < front[-1]["accuracy"]["worst_uniaxial_error"]:
+            front.append(r)
+    return front
+
+
+def write_markdown(res: dict, path: Path, png_name: str) -> None:
+    rows = res["rules"]
+    refs = res["references"]
+    cfg = res["config"]
+    mach = res["machine"]
+    L = []
+    L.append("# Sphere rules: the speed/accuracy trade, measured")
+    L.append("")
+    L.append(f"Written by `bench/sphere_rules.py` ({'--quick' if cfg['quick'] else 'full run'}) on "
+             f"{res['date'][:10]}; every number is in `bench/results/sphere_rules.json`. Machine: "
+             f"{mach['cpu'] or 'unknown CPU'} ({mach['cpu_count']} cores), DOLFINx {mach['dolfinx']}, "
+             f"JIT flags `{' '.join(mach['jit_compile_args'])}`. Total run time {res['runtime_s'] / 60:.1f} min.")
+    L.append("")
+    L.append(f"VMIB parameters: the defaults of `VMIBParameters` (E = {res['parameters']['E']:.3g} Pa, "
+             f"ν = {res['parameters']['nu']}, ε_t = {res['parameters']['eps_t']:.3g}, "
+             f"ε_c = {res['parameters']['eps_c']:.3g}, c = {res['parameters']['c']}, n = {res['parameters']['n']}).")
+    L.append("")
+    L.append("| rule | directions stored | degree | peak error, uniaxial strain | peak error, uniaxial stress "
+             "| peak error, shear | anisotropy (strain / stress) | worst uniaxial error | assembly [s] "
+             "| ratio to elastic | ns / cell-direction | form compile [s] |")
+    L.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        a, s = r["accuracy"]["paths"], r["speed"]
+        L.append(f"| {r['name']} | {r['directions']} | {r['degree']} | {_pct(a['uniaxial-strain']['error'])} "
+                 f"| {_pct(a['uniaxial-stress']['error'])} | {_pct(a['shear']['error'])} "
+                 f"| {_apct(a['uniaxial-strain']['anisotropy'])} / {_apct(a['uniaxial-stress']['anisotropy'])} "
+                 f"| {_apct(r['accuracy']['worst_uniaxial_error'])} | {s['median_s']:.3g} "
+                 f"| {s['ratio_to_elastic']:.3g} | {s['ns_per_cell_direction']:.0f} "
+                 f"| {s['compile']['seconds']:.1f} |")
+    el = rows[0]["speed"]
+    L.append("")
+    L.append(f"Errors are signed, relative to the reference peak, loading along x; *anisotropy* is "
+             f"(max − min)/reference of the uniaxial peak over the loading directions "
+             f"{', '.join(cfg['directions'])} ({', '.join(f'{k} = {DIRECTIONS[k]}' for k in cfg['directions'])}, "
+             f"normalised); *worst uniaxial error* is the largest |error| over both uniaxial paths and all "
+             f"those directions. Assembly: median of {cfg['repeats']} assemblies of the VMIB Jacobian on a "
+             f"{cfg['nodes']}³-node box ({el['cells']:,} tetrahedra, one quadrature point per cell, uniaxial "
+             f"strain 0.8 ε_t, irreversible history), timed interleaved with the linear elastic Jacobian on "
+             f"the same mesh (median {np.median([r['speed']['elastic_median_s'] for r in rows]):.3g} s); "
+             f"ns / cell-direction = assembly time / (cells × directions stored). Form compile: "
+             f"{rows[0]['speed']['compile']['cache']}, FFCx + gcc, first time.")
+    L.append("")
+    L.append(f"![error vs cost]({png_name})")
+    L.append("")
+
+    # recommendation
+    L.append("## Which rule to use when")
+    L.append("")
+    worst = lambda r: r["accuracy"]["worst_uniaxial_error"]  # noqa: E731
+    front = pareto(rows)
+    L.append("Cost and accuracy move together only along the Pareto front (no other rule is both cheaper "
+             "and more accurate in the worst uniaxial error): "
+             + ", ".join(f"{r['name']} ({r['speed']['ratio_to_elastic']:.3g}× elastic, "
+                         f"{_apct(worst(r))})" for r in front) + ".")
+    L.append("")
+    for thr in (0.05, 0.01, 0.002, 0.0005):
+        best = cheapest_below(rows, worst, thr)
+        if best is None:
+            L.append(f"- worst uniaxial peak error below {_apct(thr)}: no benchmarked rule reaches it.")
+        else:
+            L.append(f"- worst uniaxial peak error below {_apct(thr)}: **{best['name']}** "
+                     f"({best['directions']} directions, {best['speed']['ratio_to_elastic']:.3g}× the elastic "
+                     f"assembly, compile {best['speed']['compile']['seconds']:.0f} s).")
+    L.append("")
+    low = [r for r in rows if r["degree"] < 4]
+    if low:
+        L.append("- Rules below degree 4 (" + ", ".join(r["name"] for r in low) + ") do not even reproduce the "
+                 "isotropic elastic tensor in the linear limit (DESIGN.md §3); use them only for debugging.")
+    if cfg.get("recommendation"):
+        L.extend(cfg["recommendation"])
+    L.append("")
+
+    # method and checks
+    L.append("## How it was measured, and how far to trust it")
+    L.append("")
+    for p in PATHS:
+        ref = refs[p]
+        lv = ", ".join(f"{x['rule']} ({x['directions']} directions): {x['peak']['stress']:.10g} Pa"
+                       for x in ref["levels"])
+        extra = (f"; its own anisotropy over {len(ref['directions'])} directions is "
+                 f"{ref['anisotropy']:.1e}" if "anisotropy" in ref else "")
+        L.append(f"- Reference, {p}: {lv} — converged to {ref['convergence']:.1e} (relative){extra}.")
+    disc = max(r["accuracy"]["paths"][p]["numpy_twin_discrepancy"] for r in rows for p in PATHS)
+    refin = max(r["accuracy"]["paths"][p]["refinement"] for r in rows for p in PATHS)
+    ratio = max(r["accuracy"]["paths"][p]["refinement"] / max(abs(r["accuracy"]["paths"][p]["error"]), 1e-300)
+                for r in rows for p in PATHS)
+    L.append(f"- The references are evaluated by a NumPy transcription of the VMIB stress (`NumpyVMIB` in "
+             f"the script): no UFL form with thousands of directions compiles in reasonable time. On every "
+             f"benchmarked rule and path it reproduces the peak of the compiled UFL law to {disc:.1e}.")
+    L.append(f"- Peaks come from `rockfrac_fx.point.drive` with strain increments of "
+             f"{', '.join(f'{PATH_STEP[p]} ε_t ({p})' for p in PATHS)} and the parabola of `point.peak`; "
+             f"halving the increment changes a peak by at most {refin:.1e} (relative), at most "
+             f"{ratio:.1e} of that rule's own error.")
+    L.append(f"- Shear: VMIB with ε_c = 10 ε_t hardly softens in pure shear: the shear stress reaches a "
+             f"shallow first peak ({refs['shear']['peak_stress'] / 1e6:.4g} MPa at γ_xy = "
+             f"{refs['shear']['peak_strain'] / res['parameters']['eps_t']:.2f} ε_t), dips by a few tenths of a "
+             "per cent and then rises for good as the compressed bonds, whose strain scale is ε_c, take the "
+             "load. The shear column is the error of that first peak; its position moves a lot between "
+             "rules because the peak is so flat.")
+    L.append("- Shear: the integrand of the shear path jumps where ε_n changes sign (ε_b switches from ε_t "
+             "to ε_c, paper eq. 2 as written), i.e. on the planes x = 0 and y = 0. A plain product rule "
+             "converges only like 1/n there, so the shear reference is a product rule split at those planes "
+             "(Gauss-Legendre in φ per quadrant). The octahedral rules put many directions exactly on those "
+             "planes, where `ge(ε_n, 0)` picks ε_t: their shear errors are larger than their degree suggests "
+             "and depend on how the shear plane sits in the rule.")
+    L.append("- Uniaxial stress: the lateral contraction makes ε_n change sign on a cone around the load "
+             "axis, so this integrand also jumps (by ~1e-4 relative, the shear term being small there): "
+             "that limits both the reference convergence and the benefit of high degree.")
+    L.append(f"- Timings are medians on a {mach['cpu_count']}-core machine shared with other work; the ratio "
+             "to the elastic assembly, timed interleaved, is the number to compare across machines. "
+             "`net ns / cell-direction` (VMIB minus elastic time) is in the JSON.")
+    if cfg.get("notes"):
+        L.extend(f"- {n}" for n in cfg["notes"])
+    L.append("")
+    path.write_text("\n".join(L) + "\n")
+
+
+def write_png(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = res["rules"]
+    fig, ax = plt.subplots(figsize=(8.5, 6.0), dpi=120)
+    x = np.array([r["speed"]["ratio_to_elastic"] for r in rows])
+    series = [
+        ("worst uniaxial (all paths, directions)", lambda r: r["accuracy"]["worst_uniaxial_error"], "o", "C3"),
+        ("uniaxial strain along x", lambda r: abs(r["accuracy"]["paths"]["uniaxial-strain"]["error"]), "s", "C0"),
+        ("uniaxial stress along x", lambda r: abs(r["accuracy"]["paths"]["uniaxial-stress"]["error"]), "^", "C2"),
+        ("shear xy", lambda r: abs(r["accuracy"]["paths"]["shear"]["error"]), "x", "0.5"),
+    ]
+    floor = 1e-9
+    for label, f, marker, color in series:
+        y = np.maximum([f(r) for r in rows], floor)
+        ax.loglog(x, y, marker, color=color, label=label, ms=6 if marker != "o" else 8,
+                  mfc="none" if marker in "s^" else color)
+    for r, xi in zip(rows, x, strict=True):
+        ax.annotate(r["name"], (xi, max(r["accuracy"]["worst_uniaxial_error"], floor)), fontsize=7,
+                    xytext=(4, 3), textcoords="offset points")
+    front = pareto(rows)
+    ax.loglog([r["speed"]["ratio_to_elastic"] for r in front],
+              [max(r["accuracy"]["worst_uniaxial_error"], floor) for r in front], "-", color="C3", lw=0.8,
+              alpha=0.6)
+    ax.set_xlabel("Jacobian assembly time / linear elastic assembly time (same mesh, same run)")
+    ax.set_ylabel("|relative error of the peak stress|")
+    el = rows[0]["speed"]
+    ax.set_title(f"VMIB sphere rules: peak-stress error vs assembly cost ({el['cells']:,} tets)", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------------------------------
+# Main
+# --------------------------------------------------------------------------------------------------
+
+
+def parse(argv):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
+    p.add_argument("--quick", action="store_true", help="smoke run: 3 small rules, small mesh, small references")
+    p.add_argument("--nodes", type=int, default=None, help="box nodes per side (default 16; --quick: 6)")
+    p.add_argument("--repeats", type=int, default=None, help="timed assemblies per rule (>= 5; default 7)")
+    p.add_argument("--rules", default=None, help="comma-separated rule names (default: all + products)")
+    p.add_argument("--warm-cache", action="store_true",
+                   help="compile forms into the default JIT cache (compile time then reads 'warm')")
+    p.add_argument("--out-dir", default=None,
+                   help="write sphere_rules.json/.md/.png here (default: bench/results and docs; "
+                        "--quick: bench/results/quick)")
+    args = p.parse_args(argv)
+    if args.nodes is None:
+        args.nodes = 6 if args.quick else 16
+    if args.repeats is None:
+        args.repeats = 5 if args.quick else 7
+    if args.repeats < 5:
+        p.error("--repeats must be >= 5")
+    if args.nodes < 2:
+        p.error("--nodes must be >= 2")
+    return args
+
+
+def main(argv=None) -> int:
+    from mpi4py import MPI
+
+    from rockfrac_fx.materials.vmib import VMIBParameters
+    from rockfrac_fx.sphere import get_rule, rule_names
+
+    args = parse(argv)
+    if MPI.COMM_WORLD.size > 1:
+        print("bench/sphere_rules.py is a serial benchmark: run it without mpirun", file=sys.stderr)
+        return 2
+    t_start = time.perf_counter()
+    if args.rules:
+        names = [s.strip() for s in args.rules.split(",") if s.strip()]
+    elif args.quick:
+        names = list(QUICK_RULES)
+    else:
+        names = (FULL_RULES or rule_names()) + FULL_PRODUCTS
+    for n in names:
+        get_rule(n)  # fail early on a bad name
+    if args.quick:
+        cfg = SimpleNamespace(ref_uniaxial=["product-12x24", "product-16x32"],
+                              ref_shear=["split-product-24x48", "split-product-32x64"],
+                              directions=list(QUICK_DIRECTIONS),
+                              ref_iso_directions={"uniaxial-strain": ["xyz"], "uniaxial-stress": []})
+    else:
+        cfg = SimpleNamespace(ref_uniaxial=["product-48x96", "product-64x128", "product-96x192"],
+                              ref_shear=["split-product-64x128", "split-product-96x192"],
+                              directions=list(DIRECTIONS),
+                              ref_iso_directions={"uniaxial-strain": [d for d in DIRECTIONS if d != "x"],
+                                                  "uniaxial-stress": ["xyz", "123"]})
+    out_dir = Path(args.out_dir) if args.out_dir else (REPO / "bench/results/quick" if args.quick else None)
+    if out_dir is None:
+        json_path, md_path, png_path = (REPO / "bench/results/sphere_rules.json", REPO / "docs/sphere_rules.md",
+                                        REPO / "docs/sphere_rules.png")
+    else:
+        json_path, md_path, png_path = (out_dir / "sphere_rules.json", out_dir / "sphere_rules.md",
+                                        out_dir / "sphere_rules.png")
+    for p in (json_path, md_path, png_path):
+        p.parent.mkdir(parents=True, exist_ok=True)
+
+    def log(msg):
+        print(f"[{time.perf_counter() - t_start:7.1f} s] {msg}", flush=True)
+
+    params = VMIBParameters()
+    log(f"rules: {', '.join(names)}")
+    log("references (NumPy transcription of the VMIB law)")
+    refs = references(cfg, params, log)
+
+    log(f"assembly mesh: box {args.nodes}^3 nodes")
+    bench = AssemblyBench(args.nodes, params, fresh_compile=not args.warm_cache)
+    log(f"  {bench.cells} cells; elastic form compile {bench.elastic_compile['seconds']:.2f} s")
+    rows = []
+    for name in names:
+        rule = get_rule(name)
+        acc = accuracy(name, cfg, params, refs, log)
+        a = acc["paths"]
+        log(f"{name:14s} m={rule.num_directions:3d} deg={rule.degree:2d} point-law build "
+            f"{acc['point_law_build_s']:.1f} s; errors strain {a['uniaxial-strain']['error']:+.2e} "
+            f"stress {a['uniaxial-stress']['error']:+.2e} shear {a['shear']['error']:+.2e}; anisotropy "
+            f"{a['uniaxial-strain']['anisotropy']:.1e} / {a['uniaxial-stress']['anisotropy']:.1e}")
+        sp = bench.run(rule, args.repeats)
+        log(f"{'':14s} compile {sp['compile']['seconds']:.1f} s, assembly {sp['median_s']:.4f} s "
+            f"(elastic {sp['elastic_median_s']:.4f} s, ratio {sp['ratio_to_elastic']:.2f}), "
+            f"{sp['ns_per_cell_direction']:.0f} ns/cell-direction")
+        rows.append({"name": name, "directions": rule.num_directions, "degree": rule.degree,
+                     "source": rule.source, "accuracy": acc, "speed": sp})
+
+    res = {
+        "benchmark": "sphere_rules",
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
+        "machine": machine_info(),
+        "parameters": {k: getattr(params, k) for k in ("E", "nu", "eps_t", "eps_c", "c", "n")},
+        "config": {"quick": args.quick, "nodes": args.nodes, "repeats": args.repeats,
+                   "fresh_compile": not args.warm_cache, "directions": cfg.directions,
+                   "direction_vectors": {d: DIRECTIONS[d] for d in cfg.directions},
+                   "path_first_range_eps_t": PATH_RANGE, "path_step_eps_t": PATH_STEP,
+                   "reference_uniaxial": cfg.ref_uniaxial, "reference_shear": cfg.ref_shear,
+                   "assembly_strain": "uniaxial, eps_xx = 0.8 eps_t", "quadrature_degree": 1},
+        "references": refs,
+        "elastic_compile": bench.elastic_compile,
+        "rules": rows,
+    }
+    res["runtime_s"] = time.perf_counter() - t_start
+    json_path.write_text(json.dumps(res, indent=1) + "\n")
+    write_markdown(res, md_path, png_path.name)
+    write_png(res, png_path)
+    log(f"wrote {json_path}, {md_path}, {png_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""The element partition method of a scene: flaws, contact/pressure terms, the post-step routine.
+
+    epm = ElementPartition(domain, ContactParameters(), flaws=[disc(...)], pressure=1e6)
+    scene = Scene(domain, law, fixed, driven, epm=epm)
+
+Flaws cut their cells before the first step. The scene multiplies the bulk stress of cut cells by
+`residual_bulk` and adds the contact (and fluid pressure) residual. After each converged step the
+post-step routine cuts the cells the law names (`law.cut_candidates()`), with the crack normal along
+the most tensile principal stress, and the stepper re-solves the same load until nothing changes.
+Scenes without flaws and without growth (`grow=False`) get no contact terms at all.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import ufl
+from dolfinx import fem, mesh
+from mpi4py import MPI
+
+from rockfrac_fx import compat
+from rockfrac_fx.epm.contact import ContactParameters, CutCells, contact_residual, gap
+from rockfrac_fx.epm.flaws import Flaw
+from rockfrac_fx.epm.marking import cut_through_centroids, principal_normals, touches_pressurised
+from rockfrac_fx.epm.partition import flaw_cut
+from rockfrac_fx.loading import bounding_box
+from rockfrac_fx.validate import ParameterError, check_finite_range
+
+
+class ElementPartition:
+    """EPM state and terms for one mesh. `pressure` is the total fluid pressure on pressurised cracks
+    (it follows the load fraction); `grow` turns the post-step cutting on."""
+
+    def __init__(self, domain: mesh.Mesh, contact: ContactParameters | None = None,
+                 flaws: Sequence[Flaw] = (), pressure: float | None = None, grow: bool = True,
+                 max_new_cuts: int | None = None):
+        self.contact = contact or ContactParameters()
+        self.contact.check()
+        if pressure is not None:
+            check_finite_range("pressure", pressure, low=0.0)
+        self.domain = domain
+        self.flaws = list(flaws)
+        self.grow = grow
+        self.max_new_cuts = max_new_cuts
+        self.cells = CutCells(domain)
+        self.length_scale = _global_max_edge(domain)
+        self._check_flaws_inside()
+        for flaw in self.flaws:
+            part = flaw_cut(self.cells.vertices[: self.cells.n_owned], flaw, length_scale=self.length_scale)
+            if self.cells.add(part, pressurised=flaw.pressurised) == 0:
+                raise ParameterError(f"flaw {flaw.name or flaw.shape!r} cuts no cell: it is smaller than the "
+                                     "mesh can resolve or outside the domain")
+        c = self.contact
+        self.K_n = fem.Constant(domain, c.K_n)
+        self.K_s = fem.Constant(domain, c.K_s)
+        self.h = fem.Constant(domain, c.h)
+        self.friction = fem.Constant(domain, c.friction) if c.friction is not None else None
+        self.residual_bulk = fem.Constant(domain, c.residual_bulk)
+        self.total_pressure = pressure
+        self.pressure = fem.Constant(domain, 0.0) if pressure is not None else None
+        self.candidates = None
+        self._stress_expr = None
+
+    @property
+    def active(self) -> bool:
+        """Whether the scene needs contact terms: something is cut, or cells may be cut later."""
+        return self.grow or self.cells.count() > 0
+
+    def _check_flaws_inside(self) -> None:
+        lo, hi = bounding_box(self.domain)
+        for flaw in self.flaws:
+            if np.any(flaw.center < lo) or np.any(flaw.center > hi):
+                raise ParameterError(f"flaw {flaw.name or flaw.shape!r}: center {flaw.center.tolist()} is "
+                                     f"outside the domain [{lo.tolist()}, {hi.tolist()}]")
+
+    def bulk_factor(self):
+        """UFL factor on the bulk stress: 1, or residual_bulk in cut cells."""
+        return 1 - (1 - self.residual_bulk) * self.cells.cut
+
+    def residual(self, u: fem.Function, v: ufl.Argument, dx: ufl.Measure) -> ufl.Form:
+        return contact_residual(u, v, self.cells, dx, self.K_n, self.K_s, self.h, self.friction,
+                                self.pressure)
+
+    def bind(self, stress: ufl.core.expr.Expr, candidates) -> None:
+        """Called by the scene: the bulk stress (for crack normals) and the law's cut criterion."""
+        self._stress_space = compat.dg0_space(self.domain, (3, 3))
+        self._stress = fem.Function(self._stress_space)
+        self._stress_expr = compat.expression(stress, self._stress_space)
+        self.candidates = candidates
+
+    def set_load(self, fraction: float) -> None:
+        if self.pressure is not None:
+            self.pressure.value = fraction * self.total_pressure
+
+    # StepHooks -------------------------------------------------------------------------------
+    def accept(self) -> tuple[bool, str]:
+        return True, ""
+
+    def commit(self) -> None:
+        pass
+
+    def restore(self) -> None:
+        pass
+
+    def force(self) -> int:
+        return 0
+
+    def post_step(self) -> int:
+        """Cut the cells the law names (not cut yet); global number of new cuts."""
+        if not self.grow or self.candidates is None:
+            return 0
+        owned = np.asarray(self.candidates(), dtype=np.int32)
+        owned = owned[~self.cells.mask[owned]]
+        if self.max_new_cuts is not None:
+            owned = owned[: self.max_new_cuts]
+        if self.domain.comm.allreduce(len(owned), op=MPI.SUM) == 0:
+            return 0
+        self._stress.interpolate(self._stress_expr)
+        normals = principal_normals(self._stress.x.array.reshape(-1, 3, 3)[owned])
+        part = cut_through_centroids(self.cells, owned, normals, self.length_scale)
+        wet = touches_pressurised(self.domain, self.cells, part.cells)
+        return self.cells.add(part, pressurised=wet)
+
+    # Observables -----------------------------------------------------------------------------
+    def opening_volume(self, u: fem.Function, dx: ufl.Measure, pressurised_only: bool = True) -> fem.Form:
+        """Compiled form of Σ A_c ⟨w·n⟩ over (pressurised) cut cells: the crack's opening volume."""
+        _, g, _ = gap(u, self.cells)
+        marker = self.cells.pressurised if pressurised_only else 1.0
+        return compat.form(self.cells.weight * marker * g * dx)
+
+
+def _global_max_edge(domain: mesh.Mesh) -> float:
+    v = compat.cell_vertex_coordinates(domain)
+    edges = [np.linalg.norm(v[:, i] - v[:, j], axis=1) for i in range(4) for j in range(i + 1, 4)]
+    local = float(np.max(edges)) if v.size else 0.0
+    return float(domain.comm.allreduce(local, op=MPI.MAX))
