@@ -8,9 +8,10 @@ For every shipped sphere rule (all of `rule_names()` plus a few product rules) i
 
 1. accuracy -- the peak stress of a material point (rockfrac_fx.point.vmib_point + drive, the compiled
    UFL law the scenes assemble) on the paths uniaxial-strain, uniaxial-stress and shear (its first,
-   shallow peak: see PATH_RANGE), as relative errors against a high-order reference; and the anisotropy: the spread of the uniaxial peaks over
-   several loading directions (the strain path rotated through `Rotated`, a PointLaw wrapper that feeds
-   R ε Rᵀ to the law and returns Rᵀ σ R), since a finite rule makes VMIB slightly anisotropic;
+   shallow peak: see PATH_RANGE), as relative errors against a high-order reference; and the anisotropy:
+   the spread of the uniaxial peaks over several loading directions (the strain path rotated through
+   `Rotated`, a PointLaw wrapper that feeds R ε Rᵀ to the law and returns Rᵀ σ R), since a finite rule
+   makes VMIB slightly anisotropic;
 2. speed -- the time to assemble the VMIB Jacobian on a box mesh (meshes.box.box_mesh, one quadrature
    point per cell, uniaxial strain 0.8 ε_t so that every bond is active, the irreversible history field
    of VMIB.build), as the median of repeated assemblies, per cell-direction, and as a ratio to the linear
@@ -171,7 +172,8 @@ class NumpyVMIB:
     def _stress(self, eps: np.ndarray) -> np.ndarray:
         en, g, q = self._kinematics(eps)
         q = np.maximum(q, self.kappa_max**self.p.n)
-        wf = self.W * np.exp(-self.p.c * q)
+        f_min = getattr(self.p, "f_min", 0.0)  # residual integrity f_r = f_min + (1 − f_min) f
+        wf = self.W * (f_min + (1.0 - f_min) * np.exp(-self.p.c * q))
         s = self.k * np.einsum("bm,mi,mj->bij", wf * en, self.D, self.D)
         sg = np.einsum("bm,mi,bmj->bij", wf, self.D, g)
         return s + 0.5 * self.r * (sg + np.swapaxes(sg, 1, 2))
@@ -370,7 +372,8 @@ class AssemblyBench:
         self.v = ufl.TestFunction(self.space)
         self.du = ufl.TrialFunction(self.space)
         self.dx = ufl.Measure("dx", domain=self.domain, metadata=CELL_QUADRATURE)
-        sigma = elastic.stress(self.eps, fem.Constant(self.domain, params.E), fem.Constant(self.domain, params.nu))
+        E, nu = fem.Constant(self.domain, params.E), fem.Constant(self.domain, params.nu)
+        sigma = elastic.stress(self.eps, E, nu)
         self.elastic, self.elastic_compile = self._compile(sigma)
         self.A_el = compat.create_matrix(self.elastic)
 
@@ -434,7 +437,10 @@ class AssemblyBench:
         A.destroy()
         return {"cells": self.cells, "history_and_law_build_s": build, "compile": comp,
                 "create_matrix_s": create, "first_assembly_s": first, "assembly_s": vm, "elastic_s": el,
-                "median_s": t_vm, "elastic_median_s": t_el, "ratio_to_elastic": t_vm / t_el,
+                "median_s": t_vm, "min_s": min(vm), "elastic_median_s": t_el, "elastic_min_s": min(el),
+                # the ratio quoted: median over the interleaved (elastic, VMIB) pairs -- robust to drifts
+                "ratio_to_elastic": float(np.median(np.array(vm) / np.array(el))),
+                "ratio_of_medians": t_vm / t_el, "ratio_of_minima": min(vm) / min(el),
                 "ns_per_cell_direction": t_vm / (self.cells * m) * 1e9,
                 "net_ns_per_cell_direction": (t_vm - t_el) / (self.cells * m) * 1e9,
                 "matrix_norm": norm}
@@ -464,11 +470,17 @@ def machine_info() -> dict:
         gcc = subprocess.run(["gcc", "--version"], capture_output=True, text=True, timeout=10).stdout
         gcc = gcc.splitlines()[0] if gcc else ""
     opts = jit.get_options()
-    return {"cpu": cpu, "cpu_count": os.cpu_count(), "platform": platform.platform(),
+    return {"load_average": list(os.getloadavg()), "cpu": cpu, "cpu_count": os.cpu_count(),
+            "platform": platform.platform(),
             "python": platform.python_version(), "dolfinx": dolfinx.__version__, "ffcx": ffcx.__version__,
             "ufl": ufl.__version__, "basix": basix.__version__, "numpy": np.__version__,
             "petsc": ".".join(str(v) for v in PETSc.Sys.getVersion()), "gcc": gcc,
             "jit_compile_args": list(opts.get("cffi_extra_compile_args") or [])}
+
+
+def _shown(path: Path) -> str:
+    path = Path(path).resolve()
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
 
 
 def _pct(x: float) -> str:
@@ -479,20 +491,134 @@ def _apct(x: float) -> str:
     return f"{100 * x:.2g} %" if abs(x) >= 5e-7 else f"{100 * x:.1e} %"
 
 
-def cheapest_below(rows: list[dict], key, threshold: float):
-    ok = [r for r in rows if key(r) < threshold]
-    return min(ok, key=lambda r: r["speed"]["ratio_to_elastic"]) if ok else None
+def cost(r: dict) -> float:
+    return r["speed"]["ratio_to_elastic"]
+
+
+def worst(r: dict) -> float:
+    return r["accuracy"]["worst_uniaxial_error"]
+
+
+# Costs closer than this are not told apart by timings on a shared 2-core machine.
+COST_TIE = 1.15
+
+
+def cheapest_below(rows: list[dict], threshold: float):
+    """The cheapest rule whose worst uniaxial error is below threshold; among the rules costing within
+    COST_TIE of it, the most accurate."""
+    ok = [r for r in rows if worst(r) < threshold]
+    if not ok:
+        return None
+    c = min(cost(r) for r in ok)
+    return min((r for r in ok if cost(r) <= COST_TIE * c), key=worst)
+
+
+def _default_rule() -> str | None:
+    try:
+        from rockfrac_fx.point import parser
+
+        return parser().get_default("rule")
+    except Exception:  # noqa: BLE001 -- the report must not fail on this
+        return None
+
+
+def recommendations(rows: list[dict]) -> list[str]:
+    """The recommendation text, every claim computed from the measured rows."""
+    by = {r["name"]: r for r in rows}
+    L = []
+    front = pareto(rows)
+    L.append("Cost and accuracy trade only along the Pareto front (no other rule is both cheaper and more "
+             "accurate in the worst uniaxial error): "
+             + ", ".join(f"{r['name']} ({cost(r):.3g}× elastic, {_apct(worst(r))})" for r in front) + ".")
+    L.append("")
+    for thr in (0.05, 0.01, 0.002, 0.0005):
+        best = cheapest_below(rows, thr)
+        if best is None:
+            L.append(f"- worst uniaxial peak error below {_apct(thr)}: no benchmarked rule reaches it.")
+            continue
+        sp = best["speed"]
+        L.append(f"- worst uniaxial peak error below {_apct(thr)}: **{best['name']}** "
+                 f"({best['directions']} directions, {cost(best):.3g}× the elastic assembly, "
+                 f"form compile {sp['compile']['seconds']:.0f} s).")
+    L.append(f"  (Rules costing within {round(100 * (COST_TIE - 1))} % of each other count as equally "
+             "cheap: the timing noise here; the more accurate one is named.)")
+    default = _default_rule()
+    if default in by:
+        r = by[default]
+        a = r["accuracy"]["paths"]
+        L.append(f"- The default rule, {default} (`--rule` of `rockfrac_fx.point`), is off by "
+                 f"{_apct(worst(r))} at worst in the uniaxial peaks (anisotropy "
+                 f"{_apct(a['uniaxial-stress']['anisotropy'])} in uniaxial stress) for "
+                 f"{cost(r):.3g}× the elastic assembly: fine wherever a strength error of that size is "
+                 "acceptable (crack patterns, qualitative load-displacement curves); take a rule from the "
+                 "list above when peak loads are compared more closely.")
+    low = [r for r in rows if r["degree"] < 4]
+    if low:
+        L.append("- Rules below degree 4 (" + ", ".join(r["name"] for r in low) + ") do not even reproduce "
+                 "the isotropic elastic tensor in the linear limit (DESIGN.md §3); use them only for "
+                 "debugging.")
+    fixed = [r for r in rows if not r["name"].startswith("product-")]
+    for r in (r for r in rows if r["name"].startswith("product-")):
+        peers = [f for f in fixed if f["degree"] == r["degree"]]
+        if not peers:
+            continue
+        peer = min(peers, key=cost)
+        L.append(f"- {r['name']} (degree {r['degree']}, {r['directions']} directions): "
+                 f"{cost(r) / cost(peer):.2g}× the cost of {peer['name']} (same degree, "
+                 f"{peer['directions']} directions), worst error {_apct(worst(r))} vs {_apct(worst(peer))}"
+                 + (" — not on the Pareto front." if r not in front else "."))
+    pairs = []
+    for r in (r for r in rows if r["name"].startswith("product-")):
+        peers = [f for f in fixed if f["degree"] == r["degree"]]
+        if peers:
+            pairs.append((r, min(peers, key=cost)))
+    if pairs:
+        ns = [r["speed"]["ns_per_cell_direction"] / p["speed"]["ns_per_cell_direction"] for r, p in pairs]
+        dearer = (" and, with fewer zero coordinates to fold away, a dearer kernel per direction "
+                  f"({min(ns):.2g}–{max(ns):.2g}× the ns / cell-direction)") if min(ns) > 1.0 else ""
+        L.append(f"  Product rules need more directions for a given degree{dearer}: keep them as references.")
+    err_x = {r["name"]: max(abs(r["accuracy"]["paths"][p]["error"]) for p in UNIAXIAL) for r in rows}
+    under = max(rows, key=lambda r: worst(r) / max(err_x[r["name"]], 1e-300))
+    L.append(f"- Judge a rule by its worst direction, not by loading along x: the error along x understates "
+             f"the worst one by up to ×{worst(under) / err_x[under['name']]:.2g} ({under['name']}).")
+    good = [r for r in rows if r["degree"] >= 9]
+    if good:
+        sh = min(good, key=lambda r: abs(r["accuracy"]["paths"]["shear"]["error"]))
+        ratio = float(np.median([abs(r["accuracy"]["paths"]["uniaxial-stress"]["error"])
+                                 / max(abs(r["accuracy"]["paths"]["uniaxial-strain"]["error"]), 1e-300)
+                                 for r in good]))
+        L.append(f"- Shear is the weak spot: no rule of degree ≥ 9 gets the shear peak better than "
+                 f"{_apct(abs(sh['accuracy']['paths']['shear']['error']))} ({sh['name']}), and the shear "
+                 "error does not fall steadily with the degree (the integrand jumps where ε_n changes sign, "
+                 "see below). Uniaxial stress is also harder than uniaxial strain (median ratio of the "
+                 f"errors ×{ratio:.2g} over the rules of degree ≥ 9) for the same reason. Mode II results "
+                 "carry this rule error whatever the mesh.")
+    comp = sorted((r for r in fixed if r["directions"] >= 10), key=lambda r: r["directions"])
+    if len(comp) >= 3:
+        m = np.log([r["directions"] for r in comp])
+        t = np.log([r["speed"]["compile"]["seconds"] for r in comp])
+        slope = float(np.polyfit(m, t, 1)[0])
+        pl = max(rows, key=lambda r: r["accuracy"]["point_law_build_s"])
+        pl_s = pl["accuracy"]["point_law_build_s"]
+        L.append(f"- The Jacobian's form compile grows like (directions)^{slope:.2g} over the fixed rules "
+                 f"with ≥ 10 directions: "
+                 + ", ".join(f"{r['name']} {r['speed']['compile']['seconds']:.0f} s" for r in comp[-3:])
+                 + ". The material-point law (σ, tangent, history update) compiles separately, into the "
+                 f"default JIT cache (this run: at most {pl_s:.1f} s, {pl['name']}"
+                 + ("; all were cached" if pl_s < 2.0 else "") + "). Both are paid once per rule and "
+                 "machine while the JIT cache is kept.")
+    return L
 
 
 def pareto(rows: list[dict]) -> list[dict]:
     front = []
-    for r in sorted(rows, key=lambda r: r["speed"]["ratio_to_elastic"]):
-        if not front or r["accuracy"]["worst_uniaxial_error"] < front[-1]["accuracy"]["worst_uniaxial_error"]:
+    for r in sorted(rows, key=cost):
+        if not front or worst(r) < worst(front[-1]):
             front.append(r)
     return front
 
 
-def write_markdown(res: dict, path: Path, png_name: str) -> None:
+def write_markdown(res: dict, path: Path, png_name: str, json_path: Path) -> None:
     rows = res["rules"]
     refs = res["references"]
     cfg = res["config"]
@@ -501,23 +627,27 @@ def write_markdown(res: dict, path: Path, png_name: str) -> None:
     L.append("# Sphere rules: the speed/accuracy trade, measured")
     L.append("")
     L.append(f"Written by `bench/sphere_rules.py` ({'--quick' if cfg['quick'] else 'full run'}) on "
-             f"{res['date'][:10]}; every number is in `bench/results/sphere_rules.json`. Machine: "
+             f"{res['date'][:10]}; every number is in `{_shown(json_path)}`. Machine: "
              f"{mach['cpu'] or 'unknown CPU'} ({mach['cpu_count']} cores), DOLFINx {mach['dolfinx']}, "
-             f"JIT flags `{' '.join(mach['jit_compile_args'])}`. Total run time {res['runtime_s'] / 60:.1f} min.")
+             f"JIT flags `{' '.join(mach['jit_compile_args'])}`. "
+             f"Total run time {res['runtime_s'] / 60:.1f} min.")
     L.append("")
-    L.append(f"VMIB parameters: the defaults of `VMIBParameters` (E = {res['parameters']['E']:.3g} Pa, "
-             f"ν = {res['parameters']['nu']}, ε_t = {res['parameters']['eps_t']:.3g}, "
-             f"ε_c = {res['parameters']['eps_c']:.3g}, c = {res['parameters']['c']}, n = {res['parameters']['n']}).")
+    par = res["parameters"]
+    L.append(f"VMIB parameters: the defaults of `VMIBParameters` (E = {par['E']:.3g} Pa, ν = {par['nu']}, "
+             f"ε_t = {par['eps_t']:.3g}, ε_c = {par['eps_c']:.3g}, c = {par['c']}, n = {par['n']}, "
+             f"f_min = {par.get('f_min', 0.0):g}).")
     L.append("")
-    L.append("| rule | directions stored | degree | peak error, uniaxial strain | peak error, uniaxial stress "
-             "| peak error, shear | anisotropy (strain / stress) | worst uniaxial error | assembly [s] "
+    L.append("| rule | directions stored | degree | peak error, uniaxial strain "
+             "| peak error, uniaxial stress | peak error, shear | anisotropy (strain / stress) "
+             "| worst uniaxial error | assembly [s] "
              "| ratio to elastic | ns / cell-direction | form compile [s] |")
     L.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         a, s = r["accuracy"]["paths"], r["speed"]
-        L.append(f"| {r['name']} | {r['directions']} | {r['degree']} | {_pct(a['uniaxial-strain']['error'])} "
-                 f"| {_pct(a['uniaxial-stress']['error'])} | {_pct(a['shear']['error'])} "
-                 f"| {_apct(a['uniaxial-strain']['anisotropy'])} / {_apct(a['uniaxial-stress']['anisotropy'])} "
+        L.append(f"| {r['name']} | {r['directions']} | {r['degree']} "
+                 f"| {_pct(a['uniaxial-strain']['error'])} | {_pct(a['uniaxial-stress']['error'])} "
+                 f"| {_pct(a['shear']['error'])} | {_apct(a['uniaxial-strain']['anisotropy'])} / "
+                 f"{_apct(a['uniaxial-stress']['anisotropy'])} "
                  f"| {_apct(r['accuracy']['worst_uniaxial_error'])} | {s['median_s']:.3g} "
                  f"| {s['ratio_to_elastic']:.3g} | {s['ns_per_cell_direction']:.0f} "
                  f"| {s['compile']['seconds']:.1f} |")
@@ -525,43 +655,22 @@ def write_markdown(res: dict, path: Path, png_name: str) -> None:
     L.append("")
     L.append(f"Errors are signed, relative to the reference peak, loading along x; *anisotropy* is "
              f"(max − min)/reference of the uniaxial peak over the loading directions "
-             f"{', '.join(cfg['directions'])} ({', '.join(f'{k} = {DIRECTIONS[k]}' for k in cfg['directions'])}, "
-             f"normalised); *worst uniaxial error* is the largest |error| over both uniaxial paths and all "
+             f"{', '.join(f'{k} = {DIRECTIONS[k]}' for k in cfg['directions'])} (normalised); "
+             f"*worst uniaxial error* is the largest |error| over both uniaxial paths and all "
              f"those directions. Assembly: median of {cfg['repeats']} assemblies of the VMIB Jacobian on a "
              f"{cfg['nodes']}³-node box ({el['cells']:,} tetrahedra, one quadrature point per cell, uniaxial "
              f"strain 0.8 ε_t, irreversible history), timed interleaved with the linear elastic Jacobian on "
-             f"the same mesh (median {np.median([r['speed']['elastic_median_s'] for r in rows]):.3g} s); "
+             f"the same mesh (median {np.median([r['speed']['elastic_median_s'] for r in rows]):.3g} s; "
+             f"*ratio to elastic* is the median of the ratios of the interleaved pairs); "
              f"ns / cell-direction = assembly time / (cells × directions stored). Form compile: "
              f"{rows[0]['speed']['compile']['cache']}, FFCx + gcc, first time.")
     L.append("")
     L.append(f"![error vs cost]({png_name})")
     L.append("")
 
-    # recommendation
     L.append("## Which rule to use when")
     L.append("")
-    worst = lambda r: r["accuracy"]["worst_uniaxial_error"]  # noqa: E731
-    front = pareto(rows)
-    L.append("Cost and accuracy move together only along the Pareto front (no other rule is both cheaper "
-             "and more accurate in the worst uniaxial error): "
-             + ", ".join(f"{r['name']} ({r['speed']['ratio_to_elastic']:.3g}× elastic, "
-                         f"{_apct(worst(r))})" for r in front) + ".")
-    L.append("")
-    for thr in (0.05, 0.01, 0.002, 0.0005):
-        best = cheapest_below(rows, worst, thr)
-        if best is None:
-            L.append(f"- worst uniaxial peak error below {_apct(thr)}: no benchmarked rule reaches it.")
-        else:
-            L.append(f"- worst uniaxial peak error below {_apct(thr)}: **{best['name']}** "
-                     f"({best['directions']} directions, {best['speed']['ratio_to_elastic']:.3g}× the elastic "
-                     f"assembly, compile {best['speed']['compile']['seconds']:.0f} s).")
-    L.append("")
-    low = [r for r in rows if r["degree"] < 4]
-    if low:
-        L.append("- Rules below degree 4 (" + ", ".join(r["name"] for r in low) + ") do not even reproduce the "
-                 "isotropic elastic tensor in the linear limit (DESIGN.md §3); use them only for debugging.")
-    if cfg.get("recommendation"):
-        L.extend(cfg["recommendation"])
+    L.extend(recommendations(rows))
     L.append("")
 
     # method and checks
@@ -587,10 +696,10 @@ def write_markdown(res: dict, path: Path, png_name: str) -> None:
              f"{ratio:.1e} of that rule's own error.")
     L.append(f"- Shear: VMIB with ε_c = 10 ε_t hardly softens in pure shear: the shear stress reaches a "
              f"shallow first peak ({refs['shear']['peak_stress'] / 1e6:.4g} MPa at γ_xy = "
-             f"{refs['shear']['peak_strain'] / res['parameters']['eps_t']:.2f} ε_t), dips by a few tenths of a "
-             "per cent and then rises for good as the compressed bonds, whose strain scale is ε_c, take the "
-             "load. The shear column is the error of that first peak; its position moves a lot between "
-             "rules because the peak is so flat.")
+             f"{refs['shear']['peak_strain'] / res['parameters']['eps_t']:.2f} ε_t), dips by a few tenths "
+             "of a per cent and then rises for good as the compressed bonds, whose strain scale is ε_c, "
+             "take the load. The shear column is the error of that first peak; its position moves a lot "
+             "between rules because the peak is so flat.")
     L.append("- Shear: the integrand of the shear path jumps where ε_n changes sign (ε_b switches from ε_t "
              "to ε_c, paper eq. 2 as written), i.e. on the planes x = 0 and y = 0. A plain product rule "
              "converges only like 1/n there, so the shear reference is a product rule split at those planes "
@@ -600,9 +709,12 @@ def write_markdown(res: dict, path: Path, png_name: str) -> None:
     L.append("- Uniaxial stress: the lateral contraction makes ε_n change sign on a cone around the load "
              "axis, so this integrand also jumps (by ~1e-4 relative, the shear term being small there): "
              "that limits both the reference convergence and the benefit of high degree.")
-    L.append(f"- Timings are medians on a {mach['cpu_count']}-core machine shared with other work; the ratio "
-             "to the elastic assembly, timed interleaved, is the number to compare across machines. "
-             "`net ns / cell-direction` (VMIB minus elastic time) is in the JSON.")
+    load = mach.get("load_average")
+    busy = (f" (1-min load average {mach.get('load_average_at_start', load)[0]:.1f} at the start and "
+            f"{load[0]:.1f} at the end of this run)") if load else ""
+    L.append(f"- Timings are medians on a {mach['cpu_count']}-core machine shared with other work{busy}; "
+             "the ratio to the elastic assembly, timed interleaved, is the number to compare across "
+             "machines. `net ns / cell-direction` (VMIB minus elastic time) is in the JSON.")
     if cfg.get("notes"):
         L.extend(f"- {n}" for n in cfg["notes"])
     L.append("")
@@ -618,24 +730,33 @@ def write_png(res: dict, path: Path) -> None:
     rows = res["rules"]
     fig, ax = plt.subplots(figsize=(8.5, 6.0), dpi=120)
     x = np.array([r["speed"]["ratio_to_elastic"] for r in rows])
+    def err(path):
+        return lambda r: abs(r["accuracy"]["paths"][path]["error"])
+
     series = [
-        ("worst uniaxial (all paths, directions)", lambda r: r["accuracy"]["worst_uniaxial_error"], "o", "C3"),
-        ("uniaxial strain along x", lambda r: abs(r["accuracy"]["paths"]["uniaxial-strain"]["error"]), "s", "C0"),
-        ("uniaxial stress along x", lambda r: abs(r["accuracy"]["paths"]["uniaxial-stress"]["error"]), "^", "C2"),
-        ("shear xy", lambda r: abs(r["accuracy"]["paths"]["shear"]["error"]), "x", "0.5"),
+        ("worst uniaxial (both paths, all directions)", lambda r: r["accuracy"]["worst_uniaxial_error"], "o",
+         "C3"),
+        ("uniaxial strain along x", err("uniaxial-strain"), "s", "C0"),
+        ("uniaxial stress along x", err("uniaxial-stress"), "^", "C2"),
+        ("shear xy (first peak)", err("shear"), "x", "0.5"),
     ]
     floor = 1e-9
     for label, f, marker, color in series:
         y = np.maximum([f(r) for r in rows], floor)
         ax.loglog(x, y, marker, color=color, label=label, ms=6 if marker != "o" else 8,
                   mfc="none" if marker in "s^" else color)
-    for r, xi in zip(rows, x, strict=True):
-        ax.annotate(r["name"], (xi, max(r["accuracy"]["worst_uniaxial_error"], floor)), fontsize=7,
-                    xytext=(4, 3), textcoords="offset points")
+    placed: list[tuple[float, float]] = []
+    for r in sorted(rows, key=cost):
+        xy = (cost(r), max(worst(r), floor))
+        near = sum(1 for px, py in placed
+                   if abs(math.log(px / xy[0])) < 0.12 and abs(math.log(py / xy[1])) < 0.5)
+        placed.append(xy)
+        leader = {"arrowstyle": "-", "lw": 0.5, "color": "0.4"} if near else None
+        ax.annotate(r["name"], xy, fontsize=7, xytext=(8 + 10 * near, 3 - 12 * near),
+                    textcoords="offset points", arrowprops=leader)
     front = pareto(rows)
-    ax.loglog([r["speed"]["ratio_to_elastic"] for r in front],
-              [max(r["accuracy"]["worst_uniaxial_error"], floor) for r in front], "-", color="C3", lw=0.8,
-              alpha=0.6)
+    ax.loglog([cost(r) for r in front], [max(worst(r), floor) for r in front], "-", color="C3", lw=0.8,
+              alpha=0.6, label="Pareto front (worst uniaxial)")
     ax.set_xlabel("Jacobian assembly time / linear elastic assembly time (same mesh, same run)")
     ax.set_ylabel("|relative error of the peak stress|")
     el = rows[0]["speed"]
@@ -654,20 +775,23 @@ def write_png(res: dict, path: Path) -> None:
 
 def parse(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
-    p.add_argument("--quick", action="store_true", help="smoke run: 3 small rules, small mesh, small references")
+    p.add_argument("--quick", action="store_true",
+                   help="smoke run: 3 small rules, small mesh, small references")
     p.add_argument("--nodes", type=int, default=None, help="box nodes per side (default 16; --quick: 6)")
-    p.add_argument("--repeats", type=int, default=None, help="timed assemblies per rule (>= 5; default 7)")
+    p.add_argument("--repeats", type=int, default=None, help="timed assemblies per rule (>= 5; default 9)")
     p.add_argument("--rules", default=None, help="comma-separated rule names (default: all + products)")
     p.add_argument("--warm-cache", action="store_true",
                    help="compile forms into the default JIT cache (compile time then reads 'warm')")
     p.add_argument("--out-dir", default=None,
                    help="write sphere_rules.json/.md/.png here (default: bench/results and docs; "
                         "--quick: bench/results/quick)")
+    p.add_argument("--report", default=None, metavar="JSON",
+                   help="only rewrite the .md and .png from an existing results JSON (no measurement)")
     args = p.parse_args(argv)
     if args.nodes is None:
         args.nodes = 6 if args.quick else 16
     if args.repeats is None:
-        args.repeats = 5 if args.quick else 7
+        args.repeats = 5 if args.quick else 9
     if args.repeats < 5:
         p.error("--repeats must be >= 5")
     if args.nodes < 2:
@@ -686,6 +810,7 @@ def main(argv=None) -> int:
         print("bench/sphere_rules.py is a serial benchmark: run it without mpirun", file=sys.stderr)
         return 2
     t_start = time.perf_counter()
+    load_start = list(os.getloadavg())
     if args.rules:
         names = [s.strip() for s in args.rules.split(",") if s.strip()]
     elif args.quick:
@@ -707,13 +832,19 @@ def main(argv=None) -> int:
                                                   "uniaxial-stress": ["xyz", "123"]})
     out_dir = Path(args.out_dir) if args.out_dir else (REPO / "bench/results/quick" if args.quick else None)
     if out_dir is None:
-        json_path, md_path, png_path = (REPO / "bench/results/sphere_rules.json", REPO / "docs/sphere_rules.md",
-                                        REPO / "docs/sphere_rules.png")
+        json_path = REPO / "bench/results/sphere_rules.json"
+        md_path, png_path = REPO / "docs/sphere_rules.md", REPO / "docs/sphere_rules.png"
     else:
         json_path, md_path, png_path = (out_dir / "sphere_rules.json", out_dir / "sphere_rules.md",
                                         out_dir / "sphere_rules.png")
     for p in (json_path, md_path, png_path):
         p.parent.mkdir(parents=True, exist_ok=True)
+    if args.report:
+        res = json.loads(Path(args.report).read_text())
+        write_markdown(res, md_path, png_path.name, Path(args.report))
+        write_png(res, png_path)
+        print(f"wrote {md_path}, {png_path} from {args.report}")
+        return 0
 
     def log(msg):
         print(f"[{time.perf_counter() - t_start:7.1f} s] {msg}", flush=True)
@@ -744,10 +875,11 @@ def main(argv=None) -> int:
 
     res = {
         "benchmark": "sphere_rules",
-        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
         "machine": machine_info(),
-        "parameters": {k: getattr(params, k) for k in ("E", "nu", "eps_t", "eps_c", "c", "n")},
+        "parameters": {k: getattr(params, k) for k in ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")
+                       if hasattr(params, k)},
         "config": {"quick": args.quick, "nodes": args.nodes, "repeats": args.repeats,
                    "fresh_compile": not args.warm_cache, "directions": cfg.directions,
                    "direction_vectors": {d: DIRECTIONS[d] for d in cfg.directions},
@@ -759,8 +891,9 @@ def main(argv=None) -> int:
         "rules": rows,
     }
     res["runtime_s"] = time.perf_counter() - t_start
+    res["machine"]["load_average_at_start"] = load_start
     json_path.write_text(json.dumps(res, indent=1) + "\n")
-    write_markdown(res, md_path, png_path.name)
+    write_markdown(res, md_path, png_path.name, json_path)
     write_png(res, png_path)
     log(f"wrote {json_path}, {md_path}, {png_path}")
     return 0

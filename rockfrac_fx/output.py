@@ -142,3 +142,71 @@ def render_cells(path: Path, coords: np.ndarray, values: np.ndarray, bounds: np.
     plotter.view_isometric()
     plotter.screenshot(str(path))
     plotter.close()
+
+
+def gather_polygons(partition, comm: MPI.Comm) -> np.ndarray | None:
+    """Section polygons (k, 4, 3; NaN 4th row for triangles) of the owned cut cells, on rank 0."""
+    parts = comm.gather(partition.polygon, root=0)
+    return np.concatenate(parts) if comm.rank == 0 else None
+
+
+def crack_surface(polygons: np.ndarray):
+    """A pyvista PolyData of the crack: one triangle or quadrilateral per cut cell."""
+    import pyvista as pv
+
+    tri = np.isnan(polygons[:, 3, 0])
+    faces, points = [], []
+    offset = 0
+    for count, group in ((3, polygons[tri, :3]), (4, polygons[~tri])):
+        k = len(group)
+        if k == 0:
+            continue
+        points.append(group.reshape(-1, 3))
+        ids = offset + np.arange(count * k).reshape(k, count)
+        faces.append(np.hstack([np.full((k, 1), count), ids]).ravel())
+        offset += count * k
+    if not points:
+        return pv.PolyData()
+    return pv.PolyData(np.vstack(points), np.concatenate(faces))
+
+
+class CrackWriter:
+    """Crack surfaces per step: cracks/crack_NNNN.vtp, a cracks.pvd time series, and a PNG at the end."""
+
+    def __init__(self, out_dir: Path, comm: MPI.Comm):
+        self.dir = Path(out_dir) / "cracks"
+        self.comm = comm
+        self.entries: list[tuple[float, str]] = []
+        if comm.rank == 0:
+            self.dir.mkdir(parents=True, exist_ok=True)
+
+    def write(self, partition, step: int) -> np.ndarray | None:
+        polygons = gather_polygons(partition, self.comm)
+        if self.comm.rank != 0:
+            return None
+        name = f"crack_{step:04d}.vtp"
+        crack_surface(polygons).save(str(self.dir / name))
+        self.entries.append((float(step), f"cracks/{name}"))
+        rows = "\n".join(f'    <DataSet timestep="{t:g}" file="{f}"/>' for t, f in self.entries)
+        pvd = f'<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n{rows}\n'
+        pvd += "  </Collection>\n</VTKFile>\n"
+        tmp = self.dir.parent / "cracks.pvd.tmp"
+        tmp.write_text(pvd)
+        os.replace(tmp, self.dir.parent / "cracks.pvd")
+        return polygons
+
+
+def render_cracks(path: Path, polygons: np.ndarray, bounds: np.ndarray, title: str) -> None:
+    """Off-screen PNG of the crack surface inside the domain's outline."""
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    plotter = pv.Plotter(off_screen=True, window_size=(900, 700))
+    box = pv.Box(bounds=(bounds[0, 0], bounds[1, 0], bounds[0, 1], bounds[1, 1], bounds[0, 2], bounds[1, 2]))
+    plotter.add_mesh(box, style="wireframe", color="black")
+    if len(polygons):
+        plotter.add_mesh(crack_surface(polygons), color="firebrick", show_edges=True, edge_color="gray")
+    plotter.add_text(title, font_size=10)
+    plotter.view_isometric()
+    plotter.screenshot(str(path))
+    plotter.close()

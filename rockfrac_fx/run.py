@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from dolfinx import fem
 
-from rockfrac_fx.output import RunOutput
+from rockfrac_fx.output import CrackWriter, RunOutput
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.stepping import LoadStepper, StepperOptions, StepRecord
 from rockfrac_fx.validate import EXIT_NOT_CONVERGED
@@ -53,6 +53,8 @@ class Run:
         self.load_name = load_name
         self.on_step = on_step
         self.output = RunOutput(out_dir, self.comm, fields, STEP_COLUMNS + list(observables))
+        self.cracks = CrackWriter(self.output.dir, self.comm) if scene.epm is not None else None
+        self.crack_polygons = None
         self.rows: list[dict] = []
         self.stepper = LoadStepper(scene.solver, scene.set_load, scene.hooks, stepper_options,
                                    on_step=self._record, load_scale=load_scale,
@@ -66,6 +68,8 @@ class Run:
         self.rows.append(row)
         self.output.write_row(row)
         self.output.write_fields(float(record.step))
+        if self.cracks is not None and (record.changes or not self.cracks.entries):
+            self.crack_polygons = self.cracks.write(self.scene.epm.cells.partition, record.step)
 
     def column(self, name: str) -> np.ndarray:
         return np.array([row[name] for row in self.rows], dtype=float)
@@ -74,6 +78,8 @@ class Run:
         """Step to the full load; write summary.json; return the exit code (0 done, 3 stopped)."""
         start = time.perf_counter()
         self.output.write_fields(0.0)
+        if self.cracks is not None:
+            self.crack_polygons = self.cracks.write(self.scene.epm.cells.partition, 0)
         report = self.stepper.run(max_steps=max_steps)
         summary = {
             "scene": self.scene.name,
@@ -88,6 +94,9 @@ class Run:
             "parameters": self.parameters,
             "outputs": {"history": "history.csv", "fields": [p.name for p in self.output.dir.glob("*.bp")]},
         }
+        if self.scene.epm is not None:
+            summary |= {"cut_cells": self.scene.epm.cells.count(), "crack_area": self.scene.epm.cells.area()}
+            summary["outputs"]["cracks"] = "cracks.pvd"
         if report.last_result is not None and not report.completed:
             r = report.last_result
             summary["last_solve"] = {"snes_reason": r.reason_name, "ksp_reason": r.ksp_reason_name,

@@ -15,3 +15,9 @@ def pytest_collection_modifyitems(config, items):
         for item in items:
             if "serial" in item.keywords:
                 item.add_marker(skip)
+
+
+@pytest.fixture
+def shared_tmp(tmp_path, comm):
+    """A temporary directory that every rank sees (rank 0's), for outputs written collectively."""
+    return comm.bcast(str(tmp_path), root=0)

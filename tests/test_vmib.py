@@ -96,13 +96,12 @@ def test_single_bond_peak_closed_form(sign):
     assert eps_pk / eps_b == pytest.approx(1.1362, abs=1e-4)   # DESIGN.md §3
 
 
-def tension_scene(comm, rule="lebedev-14", nodes=(3, 3, 5), irreversible=True, max_new_broken=2):
-    """A 1×1×2 bar on rollers pulled along z, with a 10 % weaker layer of cells at mid-height."""
+def tension_scene(comm, rule="lebedev-14", nodes=(3, 3, 5), irreversible=True, strain=1.9):
+    """A 1×1×2 bar on rollers pulled along z to a mean strain `strain` × ε_t (uniaxial stress)."""
     domain = box_mesh(comm, (1.0, 1.0, 2.0), nodes)
-    law = vmib.VMIB(PARAMS, get_rule(rule), irreversible=irreversible, max_new_broken=max_new_broken,
-                    weak_zone=lambda x: np.abs(x[2] - 1.0) < 0.5)
+    law = vmib.VMIB(PARAMS, get_rule(rule), irreversible=irreversible)
     fixed = [Fixed(Face("zmin"), (2,)), Fixed(Face("xmin"), (0,)), Fixed(Face("ymin"), (1,))]
-    driven = [Displacement(Face("zmax"), 2, 2.0 * 2.5 * PARAMS.eps_t)]
+    driven = [Displacement(Face("zmax"), 2, 2.0 * strain * PARAMS.eps_t)]
     return Scene(domain, law, fixed, driven, name="vmib_tension"), law
 
 
@@ -157,9 +156,10 @@ def run_curve(comm, **kw):
 
 
 def test_tension_curve_serial_equals_parallel(comm):
-    """A small VMIB bar pulled past its peak: the load–displacement curve on COMM_WORLD equals the
-    one on COMM_SELF (serial, on every rank) to 1e-9 relative to the peak load (LU, same steps; the
-    post-peak states amplify round-off, so not 1e-12). The curve rises, peaks and softens."""
+    """A small VMIB bar pulled past its peak (homogeneous softening to 1.9 ε_t, before it could snap
+    back): the load–displacement curve on COMM_WORLD equals the one on COMM_SELF (serial, on every
+    rank) to 1e-9 relative to the peak load (LU, same steps; softening states amplify round-off, so not
+    1e-12). The curve rises, peaks and softens, and matches the material-point uniaxial-stress curve."""
     report_w, curve_w, _ = run_curve(comm)
     report_s, curve_s, _ = run_curve(MPI.COMM_SELF)
     assert report_w.completed and report_s.completed
@@ -167,4 +167,7 @@ def test_tension_curve_serial_equals_parallel(comm):
     peak = np.abs(curve_s[:, 1]).max()
     np.testing.assert_allclose(curve_w[:, 1], curve_s[:, 1], rtol=0, atol=1e-9 * peak)
     k = int(np.argmax(curve_s[:, 1]))
-    assert 0 < k < len(curve_s) - 1 and curve_s[-1, 1] < 0.5 * peak
+    assert 0 < k < len(curve_s) - 1 and curve_s[-1, 1] < 0.8 * peak
+    # homogeneous state: the bar's stress (reaction / area 1) is the material point's uniaxial stress
+    point = drive(vmib_point(PARAMS, "lebedev-14"), "uniaxial-stress", 1.9 * PARAMS.eps_t, 20)
+    np.testing.assert_allclose(curve_s[:, 1], point["stress"][1:], rtol=1e-6)

@@ -1,0 +1,59 @@
+"""Smoke test of the sphere-rule benchmark: `bench/sphere_rules.py --quick` into a temporary directory.
+
+Serial only (it times assemblies and compiles forms with a fresh JIT cache); ~15-30 s once the point
+laws of its three small rules are in the JIT cache.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _bench_module():
+    spec = importlib.util.spec_from_file_location("bench_sphere_rules", REPO / "bench" / "sphere_rules.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.serial
+def test_sphere_rules_quick(tmp_path):
+    bench = _bench_module()
+    assert bench.main(["--quick", "--out-dir", str(tmp_path)]) == 0
+    res = json.loads((tmp_path / "sphere_rules.json").read_text())
+    assert (tmp_path / "sphere_rules.md").read_text().startswith("# Sphere rules")
+    assert (tmp_path / "sphere_rules.png").stat().st_size > 10_000
+
+    for key in ("date", "machine", "parameters", "config", "references", "rules", "runtime_s"):
+        assert key in res
+    assert res["machine"]["dolfinx"].startswith("0.9")
+    for path in bench.PATHS:
+        ref = res["references"][path]
+        assert ref["peak_stress"] > 0.0
+        assert ref["convergence"] < 1e-4, f"{path}: reference not converged ({ref['convergence']:.1e})"
+    assert [r["name"] for r in res["rules"]] == bench.QUICK_RULES
+    for row in res["rules"]:
+        assert {"name", "directions", "degree", "accuracy", "speed"} <= set(row)
+        for path in bench.PATHS:
+            entry = row["accuracy"]["paths"][path]
+            for key in ("peak_stress", "error", "refinement", "numpy_twin_discrepancy"):
+                assert key in entry
+            # the NumPy transcription that evaluates the references reproduces the compiled UFL law
+            assert entry["numpy_twin_discrepancy"] < 1e-8, (row["name"], path)
+            # the peak is resolved far better than the rule error it measures
+            assert entry["refinement"] < 0.1 * abs(entry["error"]), (row["name"], path)
+            if path in bench.UNIAXIAL:
+                assert entry["anisotropy"] >= 0.0
+                assert set(entry["directions"]) == set(bench.QUICK_DIRECTIONS)
+        speed = row["speed"]
+        for key in ("median_s", "elastic_median_s", "ratio_to_elastic", "ns_per_cell_direction", "compile"):
+            assert key in speed
+        assert len(speed["assembly_s"]) >= 5
+        assert speed["median_s"] > 0.0 and speed["ratio_to_elastic"] > 0.0
+        assert speed["compile"]["seconds"] > 0.0

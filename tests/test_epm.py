@@ -1,0 +1,164 @@
+"""Element partition method: contact transmits compression, opens in tension, friction sticks or
+slides, the pressurised penny crack matches Sneddon, and cutting is the same serially and on 2 ranks."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import ufl
+from mpi4py import MPI
+
+from meshes.box import box_mesh
+from rockfrac_fx import compat
+from rockfrac_fx.epm.contact import ContactParameters, contact_tractions, gap
+from rockfrac_fx.epm.flaws import disc, inclined_normal, rectangle
+from rockfrac_fx.epm.method import ElementPartition
+from rockfrac_fx.loading import Displacement, Face, Fixed, Point
+from rockfrac_fx.materials.elastic import Elastic
+from rockfrac_fx.scene import Scene
+from rockfrac_fx.stepping import LoadStepper, StepperOptions
+
+E, NU = 30.5e9, 0.2
+
+
+def through_flaw_scene(comm, sign, contact=None):
+    """Unit cube on rollers, pulled (sign +1) or pushed (−1) by 1e-4 along z, cut across its whole
+    section by a horizontal flaw at z = 0.5 (mid-layer)."""
+    domain = box_mesh(comm, (1.0, 1.0, 1.0), (4, 4, 6))
+    flaw = rectangle((0.5, 0.5, 0.5), (0, 0, 1), (1, 0, 0), 0.6, 0.6, name="through")
+    epm = ElementPartition(domain, contact or ContactParameters(), flaws=[flaw], grow=False)
+    fixed = [Fixed(Face("zmin"), (2,)), Fixed(Face("xmin"), (0,)), Fixed(Face("ymin"), (1,))]
+    scene = Scene(domain, Elastic(E, NU), fixed, [Displacement(Face("zmax"), 2, sign * 1e-4)], epm=epm)
+    return scene, epm
+
+
+def solve_steps(scene, steps=2):
+    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+                         StepperOptions(initial_step=1 / steps, max_step=1 / steps)).run()
+    assert report.completed, report.failure
+    return report
+
+
+def test_closed_flaw_transmits_compression(comm):
+    """Compression across a closed through-flaw: the contact traction integrated over the crack equals
+    the reaction (equilibrium of the upper half); the cut layer's residual bulk stiffness (1e-6) carries
+    the rest, so the contact share is ≥ 99 % (it is ~1 − 1e-5)."""
+    scene, epm = through_flaw_scene(comm, -1)
+    solve_steps(scene)
+    (reaction,) = scene.reactions()
+    t_n, _ = contact_tractions(scene.u, epm.cells, epm.K_n, epm.K_s, epm.h)
+    transmitted = compat.assemble_scalar(compat.form(epm.cells.weight * t_n * scene.dx), comm)
+    assert epm.cells.area() == pytest.approx(1.0, rel=1e-12)   # the whole cross-section is cut
+    assert reaction < 0
+    assert transmitted >= 0.99 * abs(reaction)
+    assert transmitted <= 1.0001 * abs(reaction)
+
+
+def test_open_flaw_transmits_nothing(comm):
+    """Tension across the same flaw: it opens (g > 0 everywhere), no contact force, and the reaction
+    is only the residual bulk stiffness of the cut layer: below 1e-4 of the intact block's E·d."""
+    scene, epm = through_flaw_scene(comm, +1)
+    solve_steps(scene)
+    (reaction,) = scene.reactions()
+    _, g, _ = gap(scene.u, epm.cells)
+    opening = compat.assemble_scalar(compat.form(epm.cells.weight * g * scene.dx), comm)
+    assert opening == pytest.approx(1e-4, rel=1e-3)    # the whole 1e-4 stretch opens the crack
+    assert abs(reaction) <= 1e-4 * E * 1e-4
+
+
+def inclined_penny(comm, friction, dip=30.0):
+    """A penny crack (radius 0.25, normal 30° from the load axis) in a unit cube under uniaxial
+    compression 1e-4, bottom on rollers and pinned against rigid motion, sides free."""
+    domain = box_mesh(comm, (1.0, 1.0, 1.0), (13, 13, 13))
+    flaw = disc((0.5, 0.5, 0.5), inclined_normal(dip), 0.25, name="penny")
+    epm = ElementPartition(domain, ContactParameters(friction=friction), flaws=[flaw], grow=False)
+    fixed = [Fixed(Face("zmin"), (2,)), Fixed(Point((0.0, 0.0, 0.0)), (0, 1)),
+             Fixed(Point((1.0, 0.0, 0.0)), (1,))]
+    scene = Scene(domain, Elastic(E, NU), fixed, [Displacement(Face("zmax"), 2, -1e-4)], epm=epm)
+    solve_steps(scene, steps=4)
+    _, _, w_t = gap(scene.u, epm.cells)
+    slip_form = compat.form(epm.cells.weight * ufl.sqrt(ufl.dot(w_t, w_t)) * scene.dx)
+    slip = compat.assemble_scalar(slip_form, comm)
+    return slip / epm.cells.area(), -scene.reactions()[0]
+
+
+def test_frictionless_inclined_flaw_slides_and_friction_sticks(comm):
+    """Frictionless: the faces slide by the order of the closed-form mean slip of an inclined penny
+    crack, (2/3)·8(1−ν)aτ/(π(2−ν)G) with τ = σ sinβ cosβ (within a factor 2: the 6-cells-per-radius
+    staircase and the finite cube dominate). With μ = 0.9 > tan 30° (τ_eff = σ sinβ(cosβ − μ sinβ) < 0 in
+    the dip convention of DESIGN §7 with β measured from the plane) the faces stick: the slip is only
+    the stick penalty's own compliance τ·h/K_n (asserted ≤ 1.5× it), an order of magnitude below the
+    frictionless slip."""
+    slip_free, force = inclined_penny(comm, None)
+    slip_stuck, _ = inclined_penny(comm, 0.9)
+    sigma, beta, a = force / 1.0, np.radians(30.0), 0.25
+    G = E / (2 * (1 + NU))
+    tau = sigma * np.sin(beta) * np.cos(beta)
+    mean_slip = (2 / 3) * 8 * (1 - NU) * a * tau / (np.pi * (2 - NU) * G)
+    assert 0.5 * mean_slip <= slip_free <= 2.0 * mean_slip
+    penalty_slip = tau * 1e-3 / 1e9            # τ h / K_n with Table 1's h = 1 mm, K_n = 1 GPa
+    assert slip_stuck <= 1.5 * penalty_slip
+    assert slip_free >= 5 * penalty_slip
+
+
+def test_sneddon_penny_case_within_15_percent(comm, shared_tmp):
+    """cases/sneddon_penny.py with 18 cells per 4 radii (the finest CI size): the opening volume is within
+    15 % of Sneddon's 16(1−ν²)pa³/(3E) (docs/sneddon.md: the error is the disc edge's staircase and the
+    finite block, and falls under refinement)."""
+    from cases.sneddon_penny import main
+
+    out = Path(shared_tmp) / "sneddon"
+    assert main(["--cells", "18", "--out", str(out)]) == 0
+    comm.barrier()
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("E", "nu", "p", "a"):
+        assert key in summary["parameters"]
+    assert summary["sneddon_volume"] == pytest.approx(16 * (1 - 0.2**2) * 1e6 / (3 * 30.5e9), rel=1e-12)
+    assert abs(summary["volume_ratio"] - 1) <= 0.15
+
+
+def notched_vmib_scene(comm):
+    """A small VMIB block (E, ν of Table 1) with a sawn edge notch (an EPM flaw) pulled along z: the
+    post-step routine cuts the cells whose worst bond is fully softened."""
+    from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
+    from rockfrac_fx.sphere import get_rule
+
+    domain = box_mesh(comm, (0.1, 0.05, 0.2), (7, 4, 13))
+    notch = rectangle((0.015, 0.025, 0.1 + 1e-4), (0, 0, 1), (1, 0, 0), 0.015, 0.03, name="notch")
+    epm = ElementPartition(domain, ContactParameters(), flaws=[notch], grow=True)
+    law = VMIB(VMIBParameters(), get_rule("lebedev-14"))
+    fixed = [Fixed(Face("zmin"), (2,)), Fixed(Face("xmin"), (0,)), Fixed(Face("ymin"), (1,))]
+    total = 2.0 * VMIBParameters().eps_t * 0.2
+    return Scene(domain, law, fixed, [Displacement(Face("zmax"), 2, total)], epm=epm), epm
+
+
+def cut_keys(scene, epm):
+    """Original indices of the cut cells and their section areas, gathered and sorted on every rank."""
+    keys = compat.original_cell_index(scene.domain)[epm.cells.partition.cells]
+    parts = scene.domain.comm.allgather((keys, epm.cells.partition.area))
+    k = np.concatenate([p[0] for p in parts])
+    a = np.concatenate([p[1] for p in parts])
+    order = np.argsort(k)
+    return k[order], a[order]
+
+
+def test_growth_is_the_same_serially_and_in_parallel(comm):
+    """The notched VMIB block on COMM_WORLD and on COMM_SELF: the same cut cells (by original cell
+    index), the same section areas (1e-12 relative: same planes from the same stresses) and the same
+    load–displacement curve (1e-9 of the peak: LU, identical steps). Cells must actually be cut."""
+    results = []
+    for c in (comm, MPI.COMM_SELF):
+        scene, epm = notched_vmib_scene(c)
+        initial = epm.cells.count()
+        curve = []
+        report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+                             StepperOptions(initial_step=0.05, max_step=0.05, min_step=0.05 / 32),
+                             on_step=lambda rec, s=scene, out=curve: out.append(s.reactions()[0])).run()
+        results.append((report, np.array(curve), *cut_keys(scene, epm), initial))
+    (rw, cw, kw, aw, iw), (rs, cs, ks, as_, is_) = results
+    assert [r.fraction for r in rw.records] == [r.fraction for r in rs.records]
+    assert len(ks) > is_ > 0, "the post-step routine cut no cell"
+    np.testing.assert_array_equal(kw, ks)
+    np.testing.assert_allclose(aw, as_, rtol=1e-12)
+    np.testing.assert_allclose(cw, cs, rtol=0, atol=1e-9 * np.abs(cs).max())
