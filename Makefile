@@ -32,6 +32,7 @@ lint:
 
 bench: env
 	$(FX) python3 bench/sphere_rules.py
+	$(FX) python3 bench/sneddon_refinement.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache .ruff_cache

@@ -228,13 +228,15 @@ def reference_rule(name: str):
 
 
 def first_peak(strain: np.ndarray, stress: np.ndarray) -> dict | None:
-    """The first local maximum of |stress| (the strength), refined by `rockfrac_fx.point.peak`; or None."""
-    from rockfrac_fx.point import peak
-
+    """The first local maximum of |stress| (the strength), refined by the parabola through the three
+    samples around it (error O(h³) for a smooth maximum); None if there is none."""
     y = np.abs(np.asarray(stress))
     for k in range(1, len(y) - 1):
         if y[k] >= y[k - 1] and y[k] > y[k + 1]:
-            return peak(np.asarray(strain[k - 1:k + 2]), np.asarray(stress[k - 1:k + 2]))
+            (x0, x1, _), (y0, y1, y2) = strain[k - 1:k + 2], stress[k - 1:k + 2]
+            denom = y0 - 2.0 * y1 + y2
+            t = 0.5 * (y0 - y2) / denom if denom != 0.0 else 0.0
+            return {"strain": float(x1 + t * (x1 - x0)), "stress": float(y1 - 0.25 * (y0 - y2) * t)}
     return None
 
 
@@ -403,14 +405,20 @@ class AssemblyBench:
             shutil.rmtree(tmp, ignore_errors=True)  # the compiled module stays loaded
         return a, {"seconds": seconds, "cache": "fresh (empty cache dir)", "c_source_bytes": c_bytes}
 
-    def _time(self, A, a) -> float:
+    def _time(self, A, a) -> tuple[float, float]:
+        """(CPU seconds of this process, wall seconds) of one assembly."""
         from rockfrac_fx import compat
 
-        t = time.perf_counter()
+        c, t = time.process_time(), time.perf_counter()
         compat.assemble_matrix(A, a, [])
-        return time.perf_counter() - t
+        return time.process_time() - c, time.perf_counter() - t
 
     def run(self, rule, repeats: int) -> dict:
+        """Compile and time the VMIB Jacobian of `rule`.
+
+        The quoted times are CPU times of this (single-threaded) process: on a shared machine the wall
+        time also counts the time slices given to other processes. Wall times are kept alongside.
+        """
         from rockfrac_fx import compat
         from rockfrac_fx.materials.vmib import VMIB
 
@@ -423,24 +431,31 @@ class AssemblyBench:
         t = time.perf_counter()
         A = compat.create_matrix(a)
         create = time.perf_counter() - t
-        first = self._time(A, a)
+        first = self._time(A, a)[1]
         self._time(self.A_el, self.elastic)  # warm-up
         vm, el = [], []
         for _ in range(repeats):  # interleaved, so that drifts of the machine hit both alike
             el.append(self._time(self.A_el, self.elastic))
             vm.append(self._time(A, a))
         norm = A.norm()
+        A.destroy()
         if not math.isfinite(norm):
             raise RuntimeError(f"{rule.name}: the assembled VMIB Jacobian is not finite")
         m = rule.num_directions
-        t_vm, t_el = float(np.median(vm)), float(np.median(el))
-        A.destroy()
+        vm_cpu, vm_wall = (np.array(v) for v in zip(*vm, strict=True))
+        el_cpu, el_wall = (np.array(v) for v in zip(*el, strict=True))
+        t_vm, t_el = float(np.median(vm_cpu)), float(np.median(el_cpu))
         return {"cells": self.cells, "history_and_law_build_s": build, "compile": comp,
-                "create_matrix_s": create, "first_assembly_s": first, "assembly_s": vm, "elastic_s": el,
-                "median_s": t_vm, "min_s": min(vm), "elastic_median_s": t_el, "elastic_min_s": min(el),
+                "create_matrix_s": create, "first_assembly_wall_s": first, "timer": "CPU (process_time)",
+                "assembly_s": vm_cpu.tolist(), "elastic_s": el_cpu.tolist(),
+                "assembly_wall_s": vm_wall.tolist(), "elastic_wall_s": el_wall.tolist(),
+                "median_s": t_vm, "min_s": float(vm_cpu.min()), "elastic_median_s": t_el,
+                "elastic_min_s": float(el_cpu.min()), "wall_median_s": float(np.median(vm_wall)),
+                "elastic_wall_median_s": float(np.median(el_wall)),
                 # the ratio quoted: median over the interleaved (elastic, VMIB) pairs -- robust to drifts
-                "ratio_to_elastic": float(np.median(np.array(vm) / np.array(el))),
-                "ratio_of_medians": t_vm / t_el, "ratio_of_minima": min(vm) / min(el),
+                "ratio_to_elastic": float(np.median(vm_cpu / el_cpu)),
+                "ratio_of_medians": t_vm / t_el, "ratio_of_minima": float(vm_cpu.min() / el_cpu.min()),
+                "wall_ratio_to_elastic": float(np.median(vm_wall / el_wall)),
                 "ns_per_cell_direction": t_vm / (self.cells * m) * 1e9,
                 "net_ns_per_cell_direction": (t_vm - t_el) / (self.cells * m) * 1e9,
                 "matrix_norm": norm}
@@ -662,7 +677,9 @@ def write_markdown(res: dict, path: Path, png_name: str, json_path: Path) -> Non
              f"strain 0.8 ε_t, irreversible history), timed interleaved with the linear elastic Jacobian on "
              f"the same mesh (median {np.median([r['speed']['elastic_median_s'] for r in rows]):.3g} s; "
              f"*ratio to elastic* is the median of the ratios of the interleaved pairs); "
-             f"ns / cell-direction = assembly time / (cells × directions stored). Form compile: "
+             f"ns / cell-direction = assembly time / (cells × directions stored). Assembly times are CPU "
+             f"times of the process (`time.process_time`; the machine is shared, wall times are in the "
+             f"JSON). Form compile (wall time): "
              f"{rows[0]['speed']['compile']['cache']}, FFCx + gcc, first time.")
     L.append("")
     L.append(f"![error vs cost]({png_name})")
@@ -691,7 +708,8 @@ def write_markdown(res: dict, path: Path, png_name: str, json_path: Path) -> Non
              f"the script): no UFL form with thousands of directions compiles in reasonable time. On every "
              f"benchmarked rule and path it reproduces the peak of the compiled UFL law to {disc:.1e}.")
     L.append(f"- Peaks come from `rockfrac_fx.point.drive` with strain increments of "
-             f"{', '.join(f'{PATH_STEP[p]} ε_t ({p})' for p in PATHS)} and the parabola of `point.peak`; "
+             f"{', '.join(f'{PATH_STEP[p]} ε_t ({p})' for p in PATHS)}, the first local maximum refined by "
+             f"the parabola through its three samples; "
              f"halving the increment changes a peak by at most {refin:.1e} (relative), at most "
              f"{ratio:.1e} of that rule's own error.")
     L.append(f"- Shear: VMIB with ε_c = 10 ε_t hardly softens in pure shear: the shear stress reaches a "
@@ -778,7 +796,7 @@ def parse(argv):
     p.add_argument("--quick", action="store_true",
                    help="smoke run: 3 small rules, small mesh, small references")
     p.add_argument("--nodes", type=int, default=None, help="box nodes per side (default 16; --quick: 6)")
-    p.add_argument("--repeats", type=int, default=None, help="timed assemblies per rule (>= 5; default 9)")
+    p.add_argument("--repeats", type=int, default=None, help="timed assemblies per rule (>= 5; default 15)")
     p.add_argument("--rules", default=None, help="comma-separated rule names (default: all + products)")
     p.add_argument("--warm-cache", action="store_true",
                    help="compile forms into the default JIT cache (compile time then reads 'warm')")
@@ -791,7 +809,7 @@ def parse(argv):
     if args.nodes is None:
         args.nodes = 6 if args.quick else 16
     if args.repeats is None:
-        args.repeats = 5 if args.quick else 9
+        args.repeats = 5 if args.quick else 15
     if args.repeats < 5:
         p.error("--repeats must be >= 5")
     if args.nodes < 2:
@@ -821,7 +839,7 @@ def main(argv=None) -> int:
         get_rule(n)  # fail early on a bad name
     if args.quick:
         cfg = SimpleNamespace(ref_uniaxial=["product-12x24", "product-16x32"],
-                              ref_shear=["split-product-24x48", "split-product-32x64"],
+                              ref_shear=["split-product-48x96", "split-product-64x128"],
                               directions=list(QUICK_DIRECTIONS),
                               ref_iso_directions={"uniaxial-strain": ["xyz"], "uniaxial-stress": []})
     else:

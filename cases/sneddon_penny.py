@@ -26,6 +26,7 @@ from rockfrac_fx.epm.flaws import disc
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import Face, Fixed
 from rockfrac_fx.materials.elastic import Elastic
+from rockfrac_fx.mesh_check import check_mesh
 from rockfrac_fx.run import Run, log0
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.validate import check_finite_range, check_int_range, run_cli
@@ -53,6 +54,7 @@ def main(argv: list[str]) -> int:
     L = 4 * a
     # z nodes: 2n + 2, so the plane z = 0 runs through the middle of a cell layer
     domain = box_mesh(MPI.COMM_WORLD, (L, L, 2 * L), (n + 1, n + 1, 2 * n + 2), origin=(0.0, 0.0, -L))
+    check_mesh(domain)
     epm = ElementPartition(domain, ContactParameters(),
                            flaws=[disc((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), a, pressurised=True, name="penny")],
                            pressure=args.pressure, grow=False)

@@ -1,35 +1,114 @@
 """Command-line options every case script shares: outputs, sphere rule, steps, solver tolerances.
 
-Each option trades speed for accuracy or robustness; its help says how. Values are checked before any
-mesh is built (rockfrac_fx.validate): a bad one exits with code 2 and a one-line message.
+Each option trades speed for accuracy or robustness; its help says how. Values are checked while the
+command line is parsed, before any mesh is built (rockfrac_fx.validate): a bad one exits with code 2 and a
+one-line message naming the option, the value and the allowed range (`validate.run_cli`).
+
+`add_common_arguments` also makes the parser strict (`strict`): no abbreviated options, and argparse's
+own errors (unknown options, a value that does not parse) raise instead of printing the usage, so they
+too reach the user as one line. Options added with `checked` run their check as soon as they are parsed.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import re
+from collections.abc import Callable
+from typing import Any
 
 from rockfrac_fx.solver import LINEAR_SOLVERS, SolverOptions
 from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.stepping import StepperOptions
-from rockfrac_fx.validate import ParameterError, check_choice, check_finite_range, check_int_range
+from rockfrac_fx.validate import (
+    check_choice,
+    check_finite_range,
+    check_int_range,
+    check_output_dir,
+    parameter_errors,
+)
+
+MAX_STEPS = 10**6
+# argparse (3.13) takes only -12 and -1.5 for negative numbers: `--max-strain -1e-4` would read "-1e-4" as
+# an option. Also accept exponents, and -inf / -nan (so that the range check, not the parser, rejects them).
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+
+
+def strict(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """No abbreviated long options (`--step` is not `--steps`); parse errors raise argparse.ArgumentError
+    (run_cli prints one line, exit 2) instead of printing the usage; negative numbers in any float
+    notation are values, not options (the parser must not define options like -1). Returns p."""
+    p.allow_abbrev = False
+    p.exit_on_error = False
+    p._negative_number_matcher = _NEGATIVE_NUMBER
+    return p
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a float that is not NaN or ±inf ("nan" and "inf" parse as floats in Python)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number")
+    return value
+
+
+class Checked(argparse.Action):
+    """Store the parsed value after `check(value)` (a rockfrac_fx.validate check returning the value).
+    The ParameterError it raises is not an argparse error: it leaves parse_args as it is."""
+
+    def __init__(self, option_strings, dest, check: Callable[[Any], Any] | None = None, **kwargs):
+        if check is None:
+            raise TypeError("Checked needs check=")
+        self.check = check
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, self.check(values))
+
+
+def checked(p: argparse.ArgumentParser | argparse._ArgumentGroup, *flags: str,
+            check: Callable[[Any], Any], **kwargs) -> argparse.Action:
+    """p.add_argument(*flags, **kwargs) whose value passes `check` when parsed."""
+    return p.add_argument(*flags, action=Checked, check=check, **kwargs)
+
+
+def check_rule(name: str) -> str:
+    with parameter_errors("rule"):
+        get_rule(name)
+    return name
 
 
 def add_common_arguments(p: argparse.ArgumentParser, out: str, rule: str | None = "bazant-oh-21",
                          steps: int = 100) -> None:
-    p.add_argument("--out", default=out, help="output directory")
+    strict(p)
+    checked(p, "--out", default=out, check=lambda v: check_output_dir("out", v),
+            help="output directory (created if missing)")
     if rule is not None:
-        p.add_argument("--rule", default=rule, help="VMIB sphere rule (python3 -m rockfrac_fx.point "
-                       "--list-rules); more directions: more accurate and isotropic, slower")
-    p.add_argument("--steps", type=int, default=steps,
-                   help="nominal number of load steps (the largest increment is 1/steps of the load)")
-    p.add_argument("--min-step", type=float, default=1 / 64,
-                   help="smallest increment as a fraction of the nominal one (cut-back floor)")
-    p.add_argument("--max-new-broken", type=int, default=None,
-                   help="cells allowed to break in one step before the step is cut back (default: no bound)")
-    p.add_argument("--linear-solver", default="lu", help=f"one of {', '.join(LINEAR_SOLVERS)} "
-                   "(lu: robust, small meshes; gmres: large meshes, indefinite tangents; cg: pre-peak only)")
-    p.add_argument("--rtol", type=float, default=1e-9, help="Newton relative residual tolerance")
-    p.add_argument("--max-newton", type=int, default=30, help="Newton iterations before a cut-back")
+        checked(p, "--rule", default=rule, check=check_rule,
+                help="VMIB sphere rule (python3 -m rockfrac_fx.point --list-rules); more directions: "
+                     "more accurate and isotropic, slower")
+    checked(p, "--steps", type=int, default=steps,
+            check=lambda v: check_int_range("steps", v, 1, MAX_STEPS),
+            help="nominal number of load steps (the largest increment is 1/steps of the load)")
+    checked(p, "--min-step", type=float, default=1 / 64,
+            check=lambda v: check_finite_range("min-step", v, low=0.0, high=1.0, low_open=True),
+            help="smallest increment as a fraction of the nominal one (cut-back floor), in (0, 1]")
+    checked(p, "--max-new-broken", type=int, default=None,
+            check=lambda v: check_int_range("max-new-broken", v, low=0),
+            help="cells allowed to break in one step before the step is cut back (default: no bound)")
+    checked(p, "--linear-solver", default="lu",
+            check=lambda v: check_choice("linear-solver", v, LINEAR_SOLVERS),
+            help=f"one of {', '.join(LINEAR_SOLVERS)} (lu: robust, small meshes; gmres: large meshes, "
+                 "indefinite tangents; cg: pre-peak only)")
+    checked(p, "--rtol", type=float, default=1e-9,
+            check=lambda v: check_finite_range("rtol", v, low=1e-14, high=1e-2),
+            help="Newton relative residual tolerance, in [1e-14, 1e-2]")
+    checked(p, "--max-newton", type=int, default=30,
+            check=lambda v: check_int_range("max-newton", v, 1, 1000),
+            help="Newton iterations before a cut-back, in [1, 1000]")
 
 
 def solver_options(args: argparse.Namespace) -> SolverOptions:
@@ -37,15 +116,12 @@ def solver_options(args: argparse.Namespace) -> SolverOptions:
     check_finite_range("rtol", args.rtol, low=1e-14, high=1e-2)
     check_int_range("max-newton", args.max_newton, low=1, high=1000)
     if getattr(args, "rule", None) is not None:
-        try:
-            get_rule(args.rule)
-        except ValueError as err:
-            raise ParameterError(str(err)) from None
+        check_rule(args.rule)
     return SolverOptions(linear_solver=args.linear_solver, rtol=args.rtol, max_iterations=args.max_newton)
 
 
 def stepper_options(args: argparse.Namespace) -> StepperOptions:
-    check_int_range("steps", args.steps, low=1, high=10**6)
+    check_int_range("steps", args.steps, low=1, high=MAX_STEPS)
     check_finite_range("min-step", args.min_step, low=0.0, high=1.0, low_open=True)
     if args.max_new_broken is not None:
         check_int_range("max-new-broken", args.max_new_broken, low=0)

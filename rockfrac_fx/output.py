@@ -182,11 +182,11 @@ class CrackWriter:
 
     def write(self, partition, step: int) -> np.ndarray | None:
         polygons = gather_polygons(partition, self.comm)
+        name = f"crack_{step:04d}.vtp"
+        self.entries.append((float(step), f"cracks/{name}"))   # on every rank: callers branch on it
         if self.comm.rank != 0:
             return None
-        name = f"crack_{step:04d}.vtp"
         crack_surface(polygons).save(str(self.dir / name))
-        self.entries.append((float(step), f"cracks/{name}"))
         rows = "\n".join(f'    <DataSet timestep="{t:g}" file="{f}"/>' for t, f in self.entries)
         pvd = f'<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n{rows}\n'
         pvd += "  </Collection>\n</VTKFile>\n"

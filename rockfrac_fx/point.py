@@ -25,6 +25,7 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from rockfrac_fx import compat
+from rockfrac_fx.cli import check_rule, strict
 from rockfrac_fx.materials import damage, vmib
 from rockfrac_fx.sphere import get_rule, rule_table
 from rockfrac_fx.validate import ParameterError, check_choice, check_finite_range, check_int_range, run_cli
@@ -206,8 +207,8 @@ def peak(strain: np.ndarray, stress: np.ndarray) -> dict:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python3 -m rockfrac_fx.point", description=__doc__.split("\n\n")[0],
-                                allow_abbrev=False)
+    p = strict(argparse.ArgumentParser(prog="python3 -m rockfrac_fx.point",
+                                       description=__doc__.split("\n\n")[0], allow_abbrev=False))
     p.add_argument("--model", default="vmib", help=f"constitutive model: {', '.join(MODELS)}")
     p.add_argument("--path", default="uniaxial-strain", help=f"strain path: {', '.join(PATHS)}")
     p.add_argument("--max-strain", type=float, default=4e-4,
@@ -230,7 +231,8 @@ def parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("damage")
     dd = damage.DamageParameters()
     g.add_argument("--sigma-t", type=float, default=dd.sigma_t, help="tensile strength [Pa]")
-    g.add_argument("--sigma-c", type=float, default=dd.sigma_c, help="uniaxial compressive strength [Pa]")
+    g.add_argument("--sigma-c", type=float, default=dd.sigma_c,
+                   help="uniaxial compressive strength [Pa]")
     g.add_argument("--phi", type=float, default=dd.phi, help="friction angle [degrees]")
     g.add_argument("--lambda", dest="lam", type=float, default=dd.lam,
                    help="residual strength ratio in (0, 1]")
@@ -240,6 +242,26 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """Every option, before anything is built: the model's parameters with their full ranges, and the
+    other model's own options too (a bad value there is a mistake even if this run ignores it)."""
+    check_choice("model", args.model, MODELS)
+    check_choice("path", args.path, PATHS)
+    check_int_range("steps", args.steps, low=2, high=10**6)
+    check_finite_range("max-strain", args.max_strain, low=-0.5, high=0.5)
+    if args.max_strain == 0.0:
+        raise ParameterError("max-strain = 0.0: must be non-zero, in [-0.5, 0.5]")
+    check_rule(args.rule)
+    # E and ν are checked in the range of the model that runs; the other model's check uses its defaults
+    mine = {"E": args.E, "nu": args.nu}
+    vmib.VMIBParameters(**(mine if args.model == "vmib" else {}), eps_t=args.eps_t, eps_c=args.eps_c,
+                        c=args.c, n=args.n, f_min=args.f_min,
+                        allow_high_poisson=args.allow_high_poisson).check()
+    damage.DamageParameters(**(mine if args.model == "damage" else {}), sigma_t=args.sigma_t,
+                            sigma_c=args.sigma_c, phi=args.phi, lam=args.lam, D_max=args.d_max,
+                            tension_onset=args.tension_onset).check()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     rank0 = MPI.COMM_WORLD.rank == 0
@@ -247,16 +269,7 @@ def main(argv: list[str] | None = None) -> int:
         if rank0:
             print(json.dumps(rule_table(), indent=1))
         return 0
-    check_choice("model", args.model, MODELS)
-    check_choice("path", args.path, PATHS)
-    check_int_range("steps", args.steps, low=2, high=10**6)
-    check_finite_range("max-strain", args.max_strain, low=-0.5, high=0.5)
-    if args.max_strain == 0.0:
-        raise ParameterError("max-strain = 0.0: must be non-zero, in [-0.5, 0.5]")
-    try:
-        get_rule(args.rule)
-    except ValueError as err:
-        raise ParameterError(str(err)) from None
+    check_arguments(args)
     law = MODELS[args.model](args)
     result = {"model": args.model, "parameters": {k: v for k, v in vars(args).items()
                                                   if k not in ("json", "list_rules")}}

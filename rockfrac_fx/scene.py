@@ -1,13 +1,14 @@
 """A scene: mesh, material law, boundary conditions and the extra terms the physics needs.
 
-The scene builds the residual F(u; v) = ∫ σ(ε(u)) : ε(v) dx + Σ terms, its consistent tangent, the
-Dirichlet conditions following the load fraction, and the step hooks (history, cutting). It holds
-only what the scene asks for: no contact terms without cut cells, no history for reversible laws.
+The scene builds the residual F(u; v) = ∫ b σ(ε(u)) : ε(v) dx + contact/pressure terms, its
+consistent tangent (and a secant operator where the law has one), the Dirichlet conditions following
+the load fraction, and the step hooks (history, cutting). b is 1, or the residual bulk factor in cut
+cells. It holds only what the scene asks for: no contact terms unless the element partition method is
+active, no history for reversible laws.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Protocol
 
 import ufl
@@ -33,13 +34,6 @@ class Law(Protocol):
         """(σ(ε), hooks) for the strain expression `eps` of the scene's displacement."""
 
 
-class Term(Protocol):
-    """An additional residual contribution (contact on partition faces, fluid pressure, ...)."""
-
-    def residual(self, u: fem.Function, v: ufl.Argument) -> ufl.Form | None:
-        """The UFL residual contribution, or None when the term is inactive in this scene."""
-
-
 class Scene:
     """Residual, tangent, boundary conditions and hooks for one quasi-static problem."""
 
@@ -49,10 +43,7 @@ class Scene:
         law: Law,
         fixed: list[Fixed],
         driven: list[Displacement],
-        terms: list[Term] | None = None,
         solver_options: SolverOptions | None = None,
-        hooks: list[StepHooks] | None = None,
-        load_callbacks: list[Callable[[float], None]] | None = None,
         name: str = "scene",
         epm: ElementPartition | None = None,
     ):
@@ -67,7 +58,7 @@ class Scene:
         self.epm = epm if epm is not None and epm.active else None
         bulk = 1 if self.epm is None else self.epm.bulk_factor()
         F = ufl.inner(bulk * self.sigma, strain(self.v)) * self.dx
-        extras = [e for e in (term.residual(self.u, self.v) for term in terms or []) if e is not None]
+        extras = []
         if self.epm is not None:
             extras.append(self.epm.residual(self.u, self.v, self.dx))
             self.epm.bind(self.sigma, getattr(law_hooks, "cut_candidates", None))
@@ -83,16 +74,14 @@ class Scene:
                 J_secant = J_secant + ufl.derivative(extra, self.u, du)
         self.solver = NewtonSolver(F, self.u, self.boundary.bcs, solver_options, prefix=f"{name}_",
                                    J_secant=J_secant)
-        epm_hooks = [self.epm] if self.epm is not None else []
-        self.hooks = CombinedHooks([law_hooks, *epm_hooks, *(hooks or [])])
-        self._load_callbacks = (load_callbacks or []) + [h.set_load for h in epm_hooks]
+        self.hooks = CombinedHooks([law_hooks] + ([self.epm] if self.epm is not None else []))
         self._reaction_forms = self.boundary.reaction_forms(F, self.v)
 
     def set_load(self, fraction: float) -> None:
-        """Apply `fraction` of the total load (displacements and every load callback)."""
+        """Apply `fraction` of the total load (prescribed displacements and fluid pressure)."""
         self.boundary.set_fraction(fraction)
-        for callback in self._load_callbacks:
-            callback(fraction)
+        if self.epm is not None:
+            self.epm.set_load(fraction)
 
     def reactions(self) -> list[float]:
         """Reaction force on each driven boundary, in the order of `driven`."""

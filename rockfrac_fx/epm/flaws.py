@@ -1,6 +1,7 @@
 """Planar pre-existing flaws (rectangles, ellipses, discs) at any position and orientation.
 
-Pure numpy (no DOLFINx), so the geometry is testable on the host.
+Pure numpy (no DOLFINx), so the geometry is testable on the host. Bad arguments raise
+`rockfrac_fx.validate.ParameterError` (a ValueError): command lines report them as one line, exit 2.
 
 A flaw is a planar region of the plane through ``center`` with unit ``normal``. Its in-plane frame is
 (``axis``, ``axis2`` = normal × axis), so (axis, axis2, normal) is right-handed; ``half_lengths`` = (a, b)
@@ -19,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rockfrac_fx.validate import ParameterError
+
 __all__ = [
     "SHAPES",
     "Flaw",
@@ -36,7 +39,7 @@ SHAPES = ("rectangle", "ellipse", "disc")
 def _vec3(value, name: str) -> np.ndarray:
     v = np.array(value, dtype=float)
     if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} must be a finite 3-vector, got {value!r}")
+        raise ParameterError(f"{name} must be a finite 3-vector, got {value!r}")
     return v
 
 
@@ -44,9 +47,9 @@ def _positive(value, name: str) -> float:
     try:
         x = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}") from None
+        raise ParameterError(f"{name} must be a finite number > 0, got {value!r}") from None
     if not (np.isfinite(x) and x > 0.0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        raise ParameterError(f"{name} must be a finite number > 0, got {value!r}")
     return x
 
 
@@ -73,30 +76,32 @@ class Flaw:
 
     def __post_init__(self) -> None:
         if self.shape not in SHAPES:
-            raise ValueError(f"shape must be one of {SHAPES}, got {self.shape!r}")
+            raise ParameterError(f"shape must be one of {SHAPES}, got {self.shape!r}")
         center = _vec3(self.center, "center")
         normal = _vec3(self.normal, "normal")
         nn = float(np.linalg.norm(normal))
         if not nn > 0.0:
-            raise ValueError("normal must be a nonzero 3-vector, got (0, 0, 0)")
+            raise ParameterError("normal must be a nonzero 3-vector, got (0, 0, 0)")
         normal = normal / nn
         axis = _vec3(self.axis, "axis")
         na0 = float(np.linalg.norm(axis))
         axis = axis - (axis @ normal) * normal
         na = float(np.linalg.norm(axis))
         if not (na0 > 0.0 and na > 1e-9 * na0):
-            raise ValueError(f"axis must be a nonzero 3-vector not parallel to the normal, got {self.axis!r}")
+            raise ParameterError(
+                f"axis must be a nonzero 3-vector not parallel to the normal, got {self.axis!r}")
         axis = axis / na
         try:
             hl = tuple(self.half_lengths)
         except TypeError:
             hl = ()
         if len(hl) != 2:
-            raise ValueError(f"half_lengths must be two numbers (a, b) > 0, got {self.half_lengths!r}")
+            raise ParameterError(f"half_lengths must be two numbers (a, b) > 0, got {self.half_lengths!r}")
         a = _positive(hl[0], "half_lengths[0] (a)")
         b = _positive(hl[1], "half_lengths[1] (b)")
         if self.shape == "disc" and not np.isclose(a, b, rtol=1e-12, atol=0.0):
-            raise ValueError(f"a disc needs half_lengths (r, r), equal entries; got {self.half_lengths!r}")
+            raise ParameterError(
+                f"a disc needs half_lengths (r, r), equal entries; got {self.half_lengths!r}")
         object.__setattr__(self, "center", _frozen(center))
         object.__setattr__(self, "normal", _frozen(normal))
         object.__setattr__(self, "axis", _frozen(axis))
@@ -160,9 +165,10 @@ def disc(center, normal, radius: float, axis=None, **kw) -> Flaw:
 def _angles(dip_deg: float, dip_direction_deg: float) -> tuple[float, float]:
     dip, ddir = float(dip_deg), float(dip_direction_deg)
     if not (np.isfinite(dip) and 0.0 <= dip <= 90.0):
-        raise ValueError(f"dip_deg must be in [0, 90] degrees, got {dip_deg!r}")
+        raise ParameterError(f"dip_deg must be in [0, 90] degrees, got {dip_deg!r}")
     if not np.isfinite(ddir):
-        raise ValueError(f"dip_direction_deg must be a finite angle in degrees, got {dip_direction_deg!r}")
+        raise ParameterError(
+            f"dip_direction_deg must be a finite angle in degrees, got {dip_direction_deg!r}")
     return np.radians(dip), np.radians(ddir)
 
 

@@ -83,7 +83,8 @@ class ElementPartition:
                                 self.pressure)
 
     def bind(self, stress: ufl.core.expr.Expr, candidates) -> None:
-        """Called by the scene: the bulk stress (for crack normals) and the law's cut criterion."""
+        """Called by the scene: the bulk stress (for crack normals) and the law's cut criterion,
+        `candidates() -> (owned cells, normals or None)`; None normals: most tensile principal stress."""
         self._stress_space = compat.dg0_space(self.domain, (3, 3))
         self._stress = fem.Function(self._stress_space)
         self._stress_expr = compat.expression(stress, self._stress_space)
@@ -110,14 +111,19 @@ class ElementPartition:
         """Cut the cells the law names (not cut yet); global number of new cuts."""
         if not self.grow or self.candidates is None:
             return 0
-        owned = np.asarray(self.candidates(), dtype=np.int32)
-        owned = owned[~self.cells.mask[owned]]
+        owned, normals = self.candidates()
+        owned = np.asarray(owned, dtype=np.int32)
+        new = ~self.cells.mask[owned]
+        owned = owned[new]
         if self.max_new_cuts is not None:
-            owned = owned[: self.max_new_cuts]
+            owned, new = owned[: self.max_new_cuts], np.flatnonzero(new)[: self.max_new_cuts]
         if self.domain.comm.allreduce(len(owned), op=MPI.SUM) == 0:
             return 0
-        self._stress.interpolate(self._stress_expr)
-        normals = principal_normals(self._stress.x.array.reshape(-1, 3, 3)[owned])
+        if normals is None:
+            self._stress.interpolate(self._stress_expr)
+            normals = principal_normals(self._stress.x.array.reshape(-1, 3, 3)[owned])
+        else:
+            normals = np.asarray(normals)[new]
         part = cut_through_centroids(self.cells, owned, normals, self.length_scale)
         wet = touches_pressurised(self.domain, self.cells, part.cells)
         return self.cells.add(part, pressurised=wet)

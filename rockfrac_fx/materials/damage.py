@@ -306,3 +306,9 @@ class DamageHistory:
         phi = phi[cells] if isinstance(phi, np.ndarray) else phi
         modes = self.mode[cells]
         return CriticalCells(cells, crack_normals(vectors, modes, phi), modes)
+
+    def cut_candidates(self) -> tuple[np.ndarray, np.ndarray]:
+        """Owned cells with D ≥ D_c and their crack normals (tensile or Mohr–Coulomb plane), for the
+        element partition method's post-step routine."""
+        critical = self.cells_at_critical()
+        return critical.cells, critical.normals

@@ -266,12 +266,13 @@ class BondHistory:
         self.update_integrity()
         return len(chosen)
 
-    def cut_candidates(self, f_cut: float = 0.01) -> np.ndarray:
-        """Owned cells whose worst bond is fully softened (f ≤ f_cut): the EPM cuts them."""
+    def cut_candidates(self, f_cut: float = 0.01) -> tuple[np.ndarray, None]:
+        """Owned cells whose worst bond is fully softened (f ≤ f_cut), for the EPM to cut (normals:
+        None, i.e. along the most tensile principal stress)."""
         c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
         kappa_cut = (-np.log(f_cut) / c) ** (1 / n)
         kmax = self.law.kappa_max.x.array.reshape(-1, self.m)[: self.n_owned]
-        return np.flatnonzero(kmax.max(axis=1) >= kappa_cut)
+        return np.flatnonzero(kmax.max(axis=1) >= kappa_cut), None
 
     def post_step(self) -> int:
         return 0
