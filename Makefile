@@ -4,12 +4,13 @@ PYTEST  := python3 -m pytest -q -p no:cacheprovider
 NP      ?= 2
 OUT     ?= results
 
-.PHONY: env test test-serial test-mpi demo lint bench clean help
+.PHONY: env test test-serial test-mpi demo sneddon lint bench clean help
 
 help:
 	@echo "make env      set up the DOLFINx 0.9 stack (host, apt, or a Debian 13 root filesystem)"
 	@echo "make test     run the test suite serially and on $(NP) MPI ranks"
 	@echo "make demo     run the default VMIB fracture scene on $(NP) ranks (outputs in $(OUT)/demo)"
+	@echo "make sneddon  pressurised penny crack vs Sneddon (verification, outputs in $(OUT)/sneddon_penny)"
 	@echo "make bench    run the benchmarks (results in bench/results and docs/)"
 	@echo "make lint     ruff (from the host: pip install ruff)"
 
@@ -26,6 +27,9 @@ test-mpi:
 
 demo: env
 	$(FX) mpirun -n $(NP) python3 cases/demo_notched_tension.py --out $(OUT)/demo
+
+sneddon: env
+	$(FX) mpirun -n $(NP) python3 cases/sneddon_penny.py --cells 18 --out $(OUT)/sneddon_penny
 
 lint:
 	ruff check .

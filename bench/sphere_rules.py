@@ -720,12 +720,13 @@ def write_markdown(res: dict, path: Path, png_name: str, json_path: Path) -> Non
              "between rules because the peak is so flat.")
     L.append("- Shear: the integrand of the shear path jumps where ε_n changes sign (ε_b switches from ε_t "
              "to ε_c, paper eq. 2 as written), i.e. on the planes x = 0 and y = 0. A plain product rule "
-             "converges only like 1/n there, so the shear reference is a product rule split at those planes "
-             "(Gauss-Legendre in φ per quadrant). The octahedral rules put many directions exactly on those "
+             "converges only like 1/n there (measured while building this benchmark: product-48x96 is 0.42 % "
+             "low, product-128x256 still 0.16 %), so the shear reference is a product rule split at those "
+             "planes (Gauss-Legendre in φ per quadrant). The octahedral rules put many directions exactly on those "
              "planes, where `ge(ε_n, 0)` picks ε_t: their shear errors are larger than their degree suggests "
              "and depend on how the shear plane sits in the rule.")
     L.append("- Uniaxial stress: the lateral contraction makes ε_n change sign on a cone around the load "
-             "axis, so this integrand also jumps (by ~1e-4 relative, the shear term being small there): "
+             "axis, so this integrand also jumps (a little: the bond shear strain is small on that cone): "
              "that limits both the reference convergence and the benefit of high degree.")
     load = mach.get("load_average")
     busy = (f" (1-min load average {mach.get('load_average_at_start', load)[0]:.1f} at the start and "

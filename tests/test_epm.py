@@ -162,3 +162,26 @@ def test_growth_is_the_same_serially_and_in_parallel(comm):
     np.testing.assert_array_equal(kw, ks)
     np.testing.assert_allclose(aw, as_, rtol=1e-12)
     np.testing.assert_allclose(cw, cs, rtol=0, atol=1e-9 * np.abs(cs).max())
+
+
+def test_new_cuts_touching_a_pressurised_crack_are_pressurised(comm):
+    """Fluid follows the crack it joins: a candidate cell sharing a vertex with a pressurised cut cell is
+    pressurised, any other is not. Checked against an independent vertex-sharing count on the global
+    numpy mesh, on any number of ranks (the wet cell may be a ghost)."""
+    from meshes.box import box_points_cells
+    from rockfrac_fx.epm.contact import CutCells
+    from rockfrac_fx.epm.marking import cut_through_centroids, touches_pressurised
+
+    nodes = (4, 4, 4)
+    domain = box_mesh(comm, (1.0, 1.0, 1.0), nodes)
+    _, global_cells = box_points_cells((1.0, 1.0, 1.0), nodes)
+    wet_key = 67
+    expected = np.isin(global_cells, global_cells[wet_key]).any(axis=1)
+    cells = CutCells(domain)
+    keys = compat.original_cell_index(domain)
+    owned = np.flatnonzero(keys[: cells.n_owned] == wet_key)
+    part = cut_through_centroids(cells, owned, np.tile([0.0, 0.0, 1.0], (len(owned), 1)), 1.0)
+    assert cells.add(part, pressurised=True) == 1
+    candidates = np.arange(cells.n_owned, dtype=np.int32)
+    wet = touches_pressurised(domain, cells, candidates)
+    np.testing.assert_array_equal(wet, expected[keys[candidates]])
