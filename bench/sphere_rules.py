@@ -722,9 +722,9 @@ def write_markdown(res: dict, path: Path, png_name: str, json_path: Path) -> Non
              "to ε_c, paper eq. 2 as written), i.e. on the planes x = 0 and y = 0. A plain product rule "
              "converges only like 1/n there (measured while building this benchmark: product-48x96 is 0.42 % "
              "low, product-128x256 still 0.16 %), so the shear reference is a product rule split at those "
-             "planes (Gauss-Legendre in φ per quadrant). The octahedral rules put many directions exactly on those "
-             "planes, where `ge(ε_n, 0)` picks ε_t: their shear errors are larger than their degree suggests "
-             "and depend on how the shear plane sits in the rule.")
+             "planes (Gauss-Legendre in φ per quadrant). The octahedral rules put many directions exactly on "
+             "those planes, where `ge(ε_n, 0)` picks ε_t: their shear errors are larger than their degree "
+             "suggests and depend on how the shear plane sits in the rule.")
     L.append("- Uniaxial stress: the lateral contraction makes ε_n change sign on a cone around the load "
              "axis, so this integrand also jumps (a little: the bond shear strain is small on that cone): "
              "that limits both the reference convergence and the benefit of high degree.")
@@ -764,15 +764,24 @@ def write_png(res: dict, path: Path) -> None:
         y = np.maximum([f(r) for r in rows], floor)
         ax.loglog(x, y, marker, color=color, label=label, ms=6 if marker != "o" else 8,
                   mfc="none" if marker in "s^" else color)
-    placed: list[tuple[float, float]] = []
+    # labels: the first of a few offsets whose text box overlaps no label placed before
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    boxes = []
+    candidates = [((7, 2), "left"), ((7, -10), "left"), ((-7, 2), "right"), ((-7, -10), "right"),
+                  ((7, 12), "left"), ((-7, 12), "right"), ((7, -20), "left")]
     for r in sorted(rows, key=cost):
         xy = (cost(r), max(worst(r), floor))
-        near = sum(1 for px, py in placed
-                   if abs(math.log(px / xy[0])) < 0.12 and abs(math.log(py / xy[1])) < 0.5)
-        placed.append(xy)
-        leader = {"arrowstyle": "-", "lw": 0.5, "color": "0.4"} if near else None
-        ax.annotate(r["name"], xy, fontsize=7, xytext=(8 + 10 * near, 3 - 12 * near),
-                    textcoords="offset points", arrowprops=leader)
+        for offset, ha in candidates:
+            text = ax.annotate(r["name"], xy, fontsize=7, xytext=offset, textcoords="offset points", ha=ha)
+            box = text.get_window_extent(renderer).expanded(1.05, 1.1)
+            if not any(box.overlaps(b) for b in boxes):
+                break
+            text.remove()
+        else:
+            text = ax.annotate(r["name"], xy, fontsize=7, xytext=candidates[0][0], textcoords="offset points")
+            box = text.get_window_extent(renderer)
+        boxes.append(box)
     front = pareto(rows)
     ax.loglog([cost(r) for r in front], [max(worst(r), floor) for r in front], "-", color="C3", lw=0.8,
               alpha=0.6, label="Pareto front (worst uniaxial)")
@@ -781,6 +790,10 @@ def write_png(res: dict, path: Path) -> None:
     el = rows[0]["speed"]
     ax.set_title(f"VMIB sphere rules: peak-stress error vs assembly cost ({el['cells']:,} tets)", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
+    ticks = [t for t in (1, 1.5, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 30) if min(x) / 1.1 <= t <= max(x) * 1.1]
+    ax.set_xticks(ticks)
+    ax.set_xticklabels([f"{t:g}" for t in ticks])
+    ax.minorticks_off()
     ax.legend(fontsize=8, loc="lower left")
     fig.tight_layout()
     fig.savefig(path)

@@ -34,7 +34,7 @@ LX, LY, LZ = 0.1, 0.1, 0.2
 
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
-    add_common_arguments(p, out="results/demo", rule="lebedev-26", steps=40)
+    add_common_arguments(p, out="results/demo", rule="bazant-oh-21", steps=40)
     p.add_argument("--nodes", type=int, nargs=3, default=[7, 7, 13], help="grid nodes nx ny nz")
     p.add_argument("--notch-depth", type=float, default=0.03, help="notch depth from the x = 0 face [m]")
     p.add_argument("--max-strain", type=float, default=3.0, help="final mean strain in units of ε_t")

@@ -12,7 +12,6 @@ too reach the user as one line. Options added with `checked` run their check as 
 from __future__ import annotations
 
 import argparse
-import math
 import re
 from collections.abc import Callable
 from typing import Any
@@ -44,20 +43,10 @@ def strict(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return p
 
 
-def finite_float(text: str) -> float:
-    """argparse type: a float that is not NaN or ±inf ("nan" and "inf" parse as floats in Python)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number")
-    return value
-
-
 class Checked(argparse.Action):
     """Store the parsed value after `check(value)` (a rockfrac_fx.validate check returning the value).
-    The ParameterError it raises is not an argparse error: it leaves parse_args as it is."""
+    argparse catches only its own errors, so the check's ParameterError leaves parse_args unchanged and
+    run_cli reports it as one line."""
 
     def __init__(self, option_strings, dest, check: Callable[[Any], Any] | None = None, **kwargs):
         if check is None:

@@ -166,7 +166,12 @@ def _lateral_stress_free(law: PointLaw, s: float, free: np.ndarray) -> np.ndarra
         J = np.array([[C[i, j, k, m] + (C[i, j, m, k] if k != m else 0.0) for k, m in _VOIGT[1:]]
                       for i, j in _VOIGT[1:]])
         free = free - np.linalg.solve(J, residual)
-    raise RuntimeError(f"uniaxial-stress: lateral stresses did not vanish at strain {s:g}")
+    raise PathStopped(f"uniaxial-stress: no state with zero lateral stress near strain {s:g} "
+                      "(the material point snaps back: its lateral strains jump)")
+
+
+class PathStopped(Exception):
+    """The strain path cannot be continued (no equilibrium of the mixed control near the last state)."""
 
 
 def drive(law: PointLaw, path: str, max_strain: float, steps: int) -> dict:
@@ -175,9 +180,14 @@ def drive(law: PointLaw, path: str, max_strain: float, steps: int) -> dict:
     i, j = _CONTROLLED[path]
     strains, stresses, eps_hist, sig_hist = [], [], [], []
     free = np.zeros(5)
+    stopped = ""
     for s in np.linspace(0.0, max_strain, steps + 1):
         if path == "uniaxial-stress":
-            free = _lateral_stress_free(law, s, free)
+            try:
+                free = _lateral_stress_free(law, s, free)
+            except PathStopped as err:
+                stopped = str(err)
+                break
         eps = _strain_at(path, s, free)
         sig = law.stress(eps)
         law.commit(eps)
@@ -186,23 +196,25 @@ def drive(law: PointLaw, path: str, max_strain: float, steps: int) -> dict:
         eps_hist.append(eps.tolist())
         sig_hist.append(sig.tolist())
     return {"path": path, "strain": strains, "stress": stresses, "strain_tensor": eps_hist,
-            "stress_tensor": sig_hist, "peak": peak(np.array(strains), np.array(stresses))}
+            "stress_tensor": sig_hist, "peak": peak(np.array(strains), np.array(stresses)),
+            "stopped": stopped}
 
 
 def peak(strain: np.ndarray, stress: np.ndarray) -> dict:
-    """Largest |stress| along the path. At a smooth maximum (both neighbours drop by comparable
-    amounts) it is refined by the parabola through the three samples; at a brittle drop the sample
-    itself is reported, since a parabola would overshoot."""
+    """Largest |stress| along the path, refined by the parabola through the three samples around it
+    when the maximum is smooth: the second difference next to it agrees with the central one within
+    50 %. At a brittle drop (a kink) the sample itself is reported: a parabola would overshoot."""
     k = int(np.argmax(np.abs(stress)))
     s, y = float(strain[k]), float(stress[k])
-    if 0 < k < len(stress) - 1:
-        (x0, x1, x2), (y0, y1, y2) = strain[k - 1:k + 2], stress[k - 1:k + 2]
-        drops = np.abs([y1 - y0, y1 - y2])
-        smooth = drops.min() >= 0.1 * drops.max() and np.isclose(x2 - x1, x1 - x0)
-        denom = y0 - 2 * y1 + y2
-        if smooth and denom != 0.0:
-            t = 0.5 * (y0 - y2) / denom
-            s, y = float(x1 + t * (x1 - x0)), float(y1 - 0.25 * (y0 - y2) * t)
+    uniform = len(strain) > 2 and np.allclose(np.diff(strain), strain[1] - strain[0])
+    if 0 < k < len(stress) - 1 and uniform and len(stress) >= 4:
+        y0, y1, y2 = stress[k - 1:k + 2]
+        central = y0 - 2 * y1 + y2
+        side = stress[k - 2] - 2 * y0 + y1 if k >= 2 else y1 - 2 * y2 + stress[k + 2]
+        if central != 0.0 and abs(side - central) <= 0.5 * abs(central):
+            h = strain[1] - strain[0]
+            t = 0.5 * (y0 - y2) / central
+            s, y = float(strain[k] + t * h), float(y1 - 0.25 * (y0 - y2) * t)
     return {"strain": s, "stress": y}
 
 
