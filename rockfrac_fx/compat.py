@@ -185,3 +185,16 @@ def cell_dofs(space: fem.FunctionSpace) -> tuple[np.ndarray, int]:
 def form_with_jit_options(expr: ufl.Form, jit_options: dict | None = None) -> fem.Form:
     """`form` with explicit JIT options, e.g. {"cache_dir": DIR} to time a cold-cache compile (bench/)."""
     return fem.form(expr, jit_options=jit_options)
+
+
+def vertex_space(domain: mesh.Mesh) -> fem.FunctionSpace:
+    """Scalar P1 space: one value per vertex, shared across ranks."""
+    return fem.functionspace(domain, ("Lagrange", 1))
+
+
+def accumulate_ghosts(f: fem.Function) -> None:
+    """Sum ghost contributions into their owners, then send the owners' values back to the ghosts."""
+    from dolfinx import la
+
+    f.x.scatter_reverse(la.InsertMode.add)
+    f.x.scatter_forward()

@@ -61,7 +61,7 @@ class Scene:
         extras = []
         if self.epm is not None:
             extras.append(self.epm.residual(self.u, self.v, self.dx))
-            self.epm.bind(self.sigma, getattr(law_hooks, "cut_candidates", None))
+            self.epm.bind(self.eps, getattr(law_hooks, "cut_candidates", None))
         for extra in extras:
             F = F + extra
         self.residual = F

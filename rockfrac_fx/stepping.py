@@ -40,6 +40,16 @@ class StepHooks(Protocol):
         iterate explicitly; number broken (0: nothing to break)."""
 
 
+def within_limit(count: Callable[[], int], limit: int | None, what: str, name: str) -> tuple[bool, str]:
+    """`accept` of a hook that bounds how much changes in one step: (False, why) above `limit`."""
+    if limit is None:
+        return True, ""
+    n = count()
+    if n > limit:
+        return False, f"{n} cells {what} (limit {name} = {limit})"
+    return True, ""
+
+
 class NoHooks:
     """Hooks of a scene without history or cutting (linear elasticity)."""
 

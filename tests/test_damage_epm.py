@@ -45,9 +45,10 @@ def test_shear_failure_cuts_on_the_mohr_coulomb_plane_and_friction_carries_load(
     in shear): every cell is cut by a plane at α = 45° − φ/2 = 30° to the load axis, i.e. |n_z| = sin 30°
     (1e-10; the lateral direction is degenerate, only the angle to the load is defined). The closed,
     sliding faces transmit compression through the normal penalty: with friction μ = 2 > tan 60° the
-    planes stick and the block carries at least 10× the frictionless load."""
+    planes stick and the block carries at least 10× the load it carries when they slide (a weak shear
+    penalty K_s = 1e-3 K_n, not 0, keeps the all-cut block from becoming a mechanism)."""
     strain = -2.5 * P.sigma_c / P.E
-    scene, epm, n_cells, normals = run_box(comm, strain, tension_onset="stress")
+    scene, epm, n_cells, normals = run_box(comm, strain, ContactParameters(K_s=1e6), tension_onset="stress")
     assert epm.cells.count() == n_cells
     np.testing.assert_allclose(np.abs(normals[:, 2]), np.sin(np.radians(30.0)), atol=1e-10)
     frictionless = -scene.reactions()[0]

@@ -1,23 +1,25 @@
 """The post-step routine of the element partition method: which cells to cut next, and how.
 
 After a converged step the law names candidate cells (VMIB: the worst bond fully softened; damage:
-D ≥ D_c) with a crack normal each; each new cut goes through the cell's centroid (so it always splits
-the tetrahedron cleanly). A newly cut cell that shares a vertex with a pressurised cut cell is
-pressurised too: fluid follows the crack it joins. Vectorised numpy; owners decide.
+D ≥ D_c) with a crack normal each (or the most tensile principal direction of the strain); each new
+cut goes through the cell's centroid, so it always splits the tetrahedron cleanly. A newly cut cell
+that shares a vertex with a pressurised cut cell is pressurised too: fluid follows the crack it joins.
+Vectorised numpy; owners decide.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from dolfinx import mesh
+from dolfinx import fem, mesh
 
+from rockfrac_fx import compat
 from rockfrac_fx.epm.contact import CutCells
 from rockfrac_fx.epm.partition import Partition, cut_tetrahedra
 
 
-def principal_normals(stress: np.ndarray) -> np.ndarray:
-    """(k, 3) unit eigenvector of the largest (most tensile) principal stress of each (k, 3, 3) tensor."""
-    sym = 0.5 * (stress + np.swapaxes(stress, 1, 2))
+def principal_normals(tensor: np.ndarray) -> np.ndarray:
+    """(k, 3) unit eigenvector of the largest (most tensile) eigenvalue of each (k, 3, 3) tensor."""
+    sym = 0.5 * (tensor + np.swapaxes(tensor, 1, 2))
     _, vectors = np.linalg.eigh(sym)
     return vectors[:, :, -1]
 
@@ -31,10 +33,12 @@ def cut_through_centroids(cells: CutCells, candidates: np.ndarray, normals: np.n
 
 
 def touches_pressurised(domain: mesh.Mesh, cells: CutCells, candidates: np.ndarray) -> np.ndarray:
-    """Bool per candidate: shares a vertex with a pressurised cut cell (owned or ghost)."""
-    if len(candidates) == 0:
-        return np.zeros(0, dtype=bool)
-    c2v = domain.geometry.dofmap          # P1 geometry: geometry nodes are the vertices
-    wet = np.zeros(domain.geometry.x.shape[0], dtype=bool)
-    wet[c2v[cells.pressurised.x.array > 0.5].ravel()] = True
-    return wet[c2v[candidates]].any(axis=1)
+    """Bool per candidate: shares a vertex with a pressurised cut cell, wherever that cell is owned
+    (collective: wet vertices are accumulated across ranks through a P1 field)."""
+    space = compat.vertex_space(domain)
+    dofs = space.dofmap.list
+    wet = fem.Function(space)
+    owned_wet = np.flatnonzero(cells.pressurised.x.array[: cells.n_owned] > 0.5)
+    wet.x.array[dofs[owned_wet].ravel()] = 1.0
+    compat.accumulate_ghosts(wet)
+    return (wet.x.array[dofs[candidates]] > 0).any(axis=1) if len(candidates) else np.zeros(0, dtype=bool)

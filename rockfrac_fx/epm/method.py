@@ -5,8 +5,10 @@
 
 Flaws cut their cells before the first step. The scene multiplies the bulk stress of cut cells by
 `residual_bulk` and adds the contact (and fluid pressure) residual. After each converged step the
-post-step routine cuts the cells the law names (`law.cut_candidates()`), with the crack normal along
-the most tensile principal stress, and the stepper re-solves the same load until nothing changes.
+post-step routine cuts the cells the law names (`cut_candidates()` of the law's hooks), with the
+law's crack normals or, where it gives none (VMIB), along the most tensile principal strain — in a
+fully softened cell the stress is ~0 and its direction is round-off, while the strain is dominated by
+the opening — and the stepper re-solves the same load until nothing changes.
 Scenes without flaws and without growth (`grow=False`) get no contact terms at all.
 """
 
@@ -60,7 +62,6 @@ class ElementPartition:
         self.total_pressure = pressure
         self.pressure = fem.Constant(domain, 0.0) if pressure is not None else None
         self.candidates = None
-        self._stress_expr = None
 
     @property
     def active(self) -> bool:
@@ -82,12 +83,11 @@ class ElementPartition:
         return contact_residual(u, v, self.cells, dx, self.K_n, self.K_s, self.h, self.friction,
                                 self.pressure)
 
-    def bind(self, stress: ufl.core.expr.Expr, candidates) -> None:
-        """Called by the scene: the bulk stress (for crack normals) and the law's cut criterion,
-        `candidates() -> (owned cells, normals or None)`; None normals: most tensile principal stress."""
-        self._stress_space = compat.dg0_space(self.domain, (3, 3))
-        self._stress = fem.Function(self._stress_space)
-        self._stress_expr = compat.expression(stress, self._stress_space)
+    def bind(self, strain: ufl.core.expr.Expr, candidates) -> None:
+        """Called by the scene: the strain (for default crack normals) and the law's cut criterion,
+        `candidates() -> (owned cells, normals or None)`; None: most tensile principal strain."""
+        self._tensor = fem.Function(compat.dg0_space(self.domain, (3, 3)))
+        self._tensor_expr = compat.expression(strain, self._tensor.function_space)
         self.candidates = candidates
 
     def set_load(self, fraction: float) -> None:
@@ -120,8 +120,8 @@ class ElementPartition:
         if self.domain.comm.allreduce(len(owned), op=MPI.SUM) == 0:
             return 0
         if normals is None:
-            self._stress.interpolate(self._stress_expr)
-            normals = principal_normals(self._stress.x.array.reshape(-1, 3, 3)[owned])
+            self._tensor.interpolate(self._tensor_expr)
+            normals = principal_normals(self._tensor.x.array.reshape(-1, 3, 3)[owned])
         else:
             normals = np.asarray(normals)[new]
         part = cut_through_centroids(self.cells, owned, normals, self.length_scale)

@@ -53,6 +53,7 @@ from mpi4py import MPI
 
 from rockfrac_fx import compat
 from rockfrac_fx.materials import elastic
+from rockfrac_fx.stepping import within_limit
 from rockfrac_fx.validate import ParameterError, check_choice, check_finite_range, check_int_range
 
 Field = float | fem.Function   # a number (a fem.Constant in the forms) or a DG0 field (heterogeneous)
@@ -271,13 +272,7 @@ class DamageHistory:
         return int(self.comm.allreduce(int(np.count_nonzero((D_old[:n] == 0) & (D_new[:n] > 0)))))
 
     def accept(self) -> tuple[bool, str]:
-        limit = self.law.max_new_damaged
-        if limit is None:
-            return True, ""
-        count = self.newly_damaged()
-        if count > limit:
-            return False, f"{count} cells newly damaged (limit max_new_damaged = {limit})"
-        return True, ""
+        return within_limit(self.newly_damaged, self.law.max_new_damaged, "newly damaged", "max_new_damaged")
 
     def commit(self) -> None:
         eigs, D_old, D_new = self._trial()
@@ -306,6 +301,10 @@ class DamageHistory:
         phi = phi[cells] if isinstance(phi, np.ndarray) else phi
         modes = self.mode[cells]
         return CriticalCells(cells, crack_normals(vectors, modes, phi), modes)
+
+    def force(self) -> int:
+        """Nothing to break explicitly: D follows the converged strain (staggered update)."""
+        return 0
 
     def cut_candidates(self) -> tuple[np.ndarray, np.ndarray]:
         """Owned cells with D ≥ D_c and their crack normals (tensile or Mohr–Coulomb plane), for the

@@ -28,7 +28,7 @@ from dolfinx import fem
 
 from rockfrac_fx import compat
 from rockfrac_fx.sphere import SphereRule
-from rockfrac_fx.stepping import NoHooks
+from rockfrac_fx.stepping import NoHooks, within_limit
 from rockfrac_fx.validate import ParameterError, check_finite_range
 
 
@@ -222,13 +222,8 @@ class BondHistory:
         return int(self.comm.allreduce(int(np.count_nonzero((trial >= self.peak) & (committed < self.peak)))))
 
     def accept(self) -> tuple[bool, str]:
-        limit = self.law.max_new_broken
-        if limit is None:
-            return True, ""
-        count = self.newly_past_peak()
-        if count > limit:
-            return False, f"{count} cells newly past the bond peak (limit max_new_broken = {limit})"
-        return True, ""
+        return within_limit(self.newly_past_peak, self.law.max_new_broken, "newly past the bond peak",
+                            "max_new_broken")
 
     def commit(self) -> None:
         kmax = self.law.kappa_max.x.array
