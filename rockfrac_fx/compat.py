@@ -198,3 +198,19 @@ def accumulate_ghosts(f: fem.Function) -> None:
 
     f.x.scatter_reverse(la.InsertMode.add)
     f.x.scatter_forward()
+
+
+def cell_input_vertices(domain: mesh.Mesh) -> np.ndarray:
+    """(num_local_cells, 4) original (input) node index of each cell's vertices, in local vertex order."""
+    input_nodes = np.asarray(domain.geometry.input_global_indices, dtype=np.int64)
+    return input_nodes[domain.geometry.dofmap]
+
+
+def dof_input_node_index(space: fem.FunctionSpace) -> np.ndarray:
+    """Original (input) node index of every local dof block (owned then ghost) of a P1 space on a P1 mesh:
+    rank-independent keys. The cell dofmaps of the space and of the geometry list a cell's vertices in
+    the same order."""
+    imap = space.dofmap.index_map
+    keys = np.full(imap.size_local + imap.num_ghosts, -1, dtype=np.int64)
+    keys[space.dofmap.list.ravel()] = cell_input_vertices(space.mesh).ravel()
+    return keys

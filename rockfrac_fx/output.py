@@ -41,7 +41,9 @@ class RunOutput:
     """The output directory of one run: fields per step, the history table, the summary."""
 
     def __init__(self, out_dir: str | os.PathLike, comm: MPI.Comm, fields: list[fem.Function],
-                 columns: list[str]):
+                 columns: list[str], resume_step: int | None = None):
+        """resume_step: a restarted run. history.csv keeps its rows up to that step and is appended to;
+        the field series go to new files <fields>_restartNNNN.bp (the earlier ones stay readable)."""
         self.dir = Path(out_dir)
         self.comm = comm
         self.rank0 = comm.rank == 0
@@ -50,14 +52,19 @@ class RunOutput:
         comm.barrier()
         self._writers = []
         for group in _group_by_space(fields):
-            name = "_".join(f.name for f in group)
+            name = "_".join(f.name for f in group) + ("" if resume_step is None else f"_restart{resume_step:04d}")
             self._writers.append(compat.vtx_writer(comm, str(self.dir / f"{name}.bp"), group))
         self.columns = columns
         self._csv = None
         if self.rank0:
-            self._csv_file = open(self.dir / "history.csv", "w", newline="")
+            history = self.dir / "history.csv"
+            resume = resume_step is not None and history.exists()
+            if resume:
+                _truncate_history(history, resume_step)
+            self._csv_file = open(history, "a" if resume else "w", newline="")
             self._csv = csv.DictWriter(self._csv_file, fieldnames=columns)
-            self._csv.writeheader()
+            if not resume:
+                self._csv.writeheader()
             self._csv_file.flush()
 
     def write_fields(self, time: float) -> None:
@@ -80,6 +87,23 @@ class RunOutput:
         if self._csv is not None:
             self._csv_file.close()
             self._csv = None
+
+
+def _truncate_history(path: Path, step: int) -> None:
+    """Keep the header and the complete rows up to `step` of a history.csv (atomically)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    keep = rows[:1]
+    for row in rows[1:]:
+        try:
+            if len(row) == len(rows[0]) and int(float(row[0])) <= step:
+                keep.append(row)
+        except ValueError:
+            pass
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        csv.writer(f).writerows(keep)
+    os.replace(tmp, path)
 
 
 def _group_by_space(fields: list[fem.Function]) -> list[list[fem.Function]]:

@@ -8,6 +8,7 @@ stepper stopped (the message says where and why; the last converged state is wha
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from collections.abc import Callable
@@ -16,11 +17,14 @@ from pathlib import Path
 import numpy as np
 from dolfinx import fem
 
-from rockfrac_fx.output import CrackWriter, RunOutput
+from rockfrac_fx import checkpoint
+from rockfrac_fx.output import CrackWriter, RunOutput, _json_default, gather_polygons
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.stepping import LoadStepper, StepperOptions, StepRecord
-from rockfrac_fx.validate import EXIT_NOT_CONVERGED
+from rockfrac_fx.validate import EXIT_NOT_CONVERGED, ParameterError
 
+# options that may differ between a run and its restart
+RESTART_FREE = ("out", "restart", "checkpoint_every")
 STEP_COLUMNS = ["step", "load", "fraction", "increment", "newton_iterations", "linear_iterations",
                 "cutbacks", "post_step_passes", "changes", "unstable", "note"]
 
@@ -44,7 +48,11 @@ class Run:
         load_scale: float = 1.0,
         load_name: str = "load",
         on_step: Callable[[StepRecord], None] | None = None,
+        checkpoint_every: int = 0,
+        restart: str | Path | None = None,
     ):
+        """checkpoint_every: write the full state to <out_dir>/checkpoint every K steps (0: never).
+        restart: a previous run's output directory: resume from its checkpoint (same parameters)."""
         self.scene = scene
         self.comm = scene.domain.comm
         self.observables = observables
@@ -52,13 +60,18 @@ class Run:
         self.load_scale = load_scale
         self.load_name = load_name
         self.on_step = on_step
-        self.output = RunOutput(out_dir, self.comm, fields, STEP_COLUMNS + list(observables))
+        self.checkpoint_every = checkpoint_every
+        resumed = self._load_checkpoint(restart) if restart is not None else None
+        self.output = RunOutput(out_dir, self.comm, fields, STEP_COLUMNS + list(observables),
+                                resume_step=None if resumed is None else resumed["step"])
         self.cracks = CrackWriter(self.output.dir, self.comm) if scene.epm is not None else None
         self.crack_polygons = None
         self.rows: list[dict] = []
         self.stepper = LoadStepper(scene.solver, scene.set_load, scene.hooks, stepper_options,
                                    on_step=self._record, load_scale=load_scale,
                                    log=lambda m: log0(self.comm, m))
+        if resumed is not None:
+            self._resume(resumed)
 
     def _record(self, record: StepRecord) -> None:
         if self.on_step is not None:
@@ -70,6 +83,44 @@ class Run:
         self.output.write_fields(float(record.step))
         if self.cracks is not None and (record.changes or not self.cracks.entries):
             self.crack_polygons = self.cracks.write(self.scene.epm.cells.partition, record.step)
+        self.output.write_summary(self._progress())
+        if self.checkpoint_every and record.step % self.checkpoint_every == 0:
+            self.save_checkpoint()
+
+    # checkpoint and restart (rockfrac_fx.checkpoint) -----------------------------------------------
+    def _progress(self) -> dict:
+        """summary.json while the run is going: a killed run leaves it readable at its last step."""
+        return {"scene": self.scene.name, "completed": False, "running": True,
+                "final_fraction": self.stepper.fraction,
+                f"final_{self.load_name}": self.stepper.fraction * self.load_scale,
+                "steps": self.stepper.step, "ranks": self.comm.size, "parameters": self.parameters,
+                "outputs": {"history": "history.csv"}}
+
+    def save_checkpoint(self) -> None:
+        s = self.stepper
+        checkpoint.save(self.scene, self.output.dir / "checkpoint",
+                        {"step": s.step, "fraction": s.fraction, "increment": s.increment, "rows": self.rows,
+                         "cracks": self.cracks.entries if self.cracks is not None else [],
+                         "parameters": self.parameters})
+
+    def _load_checkpoint(self, restart: str | Path) -> dict:
+        state = checkpoint.load(self.scene, Path(restart) / "checkpoint")
+        now = json.loads(json.dumps(self.parameters, default=_json_default))
+        differ = sorted(k for k in set(now) | set(state["parameters"])
+                        if k not in RESTART_FREE and now.get(k) != state["parameters"].get(k))
+        if differ:
+            raise ParameterError(f"restart = {str(restart)!r}: its checkpoint was written with other "
+                                 f"parameters ({', '.join(differ)})")
+        return state
+
+    def _resume(self, state: dict) -> None:
+        self.stepper.fraction, self.stepper.step = state["fraction"], state["step"]
+        self.stepper.increment = state["increment"]
+        self.rows = state["rows"]
+        if self.cracks is not None:
+            self.cracks.entries = [(t, f) for t, f in state["cracks"] if (self.output.dir / f).exists()]
+            self.crack_polygons = gather_polygons(self.scene.epm.cells.partition, self.comm)
+        log0(self.comm, f"restart: step {self.stepper.step}, load fraction {self.stepper.fraction:.6g}")
 
     def column(self, name: str) -> np.ndarray:
         return np.array([row[name] for row in self.rows], dtype=float)
@@ -77,17 +128,17 @@ class Run:
     def execute(self, max_steps: int | None = None, extra_summary: Callable[[], dict] | None = None) -> int:
         """Step to the full load; write summary.json; return the exit code (0 done, 3 stopped)."""
         start = time.perf_counter()
-        self.output.write_fields(0.0)
-        if self.cracks is not None:
-            self.crack_polygons = self.cracks.write(self.scene.epm.cells.partition, 0)
+        self.output.write_fields(float(self.stepper.step))
+        if self.cracks is not None and not self.cracks.entries:
+            self.crack_polygons = self.cracks.write(self.scene.epm.cells.partition, self.stepper.step)
         report = self.stepper.run(max_steps=max_steps)
         summary = {
             "scene": self.scene.name,
             "completed": report.completed,
             "final_fraction": report.final_fraction,
             f"final_{self.load_name}": report.final_fraction * self.load_scale,
-            "steps": len(report.records),
-            "unstable_steps": report.unstable_steps,
+            "steps": self.stepper.step,
+            "unstable_steps": [row["step"] for row in self.rows if row["unstable"]],
             "failure": report.failure,
             "ranks": self.comm.size,
             "wall_time_s": time.perf_counter() - start,

@@ -137,6 +137,7 @@ class LoadStepper:
         self.log = log or (lambda msg: None)
         self.fraction = 0.0
         self.step = 0
+        self.increment: float | None = None   # next increment (None: initial_step); set to resume a run
         self._saved = solver.u.x.array.copy()
 
     def _save(self) -> None:
@@ -188,7 +189,7 @@ class LoadStepper:
         o = self.options
         u = self.solver.u
         report = StepperReport(completed=False, final_fraction=self.fraction)
-        dt = min(o.initial_step, o.max_step)
+        dt = min(o.initial_step, o.max_step) if self.increment is None else self.increment
         t_start = time.perf_counter()
         f_start = self.fraction
         while self.fraction < 1.0 - 1e-12:
@@ -251,6 +252,9 @@ class LoadStepper:
             record = StepRecord(self.step, target * self.load_scale, target, dt, iterations, linear,
                                 cutbacks, passes, changes, unstable, note)
             report.records.append(record)
+            if result.iterations <= o.easy_iterations and cutbacks == 0:
+                dt = min(dt * o.growth, o.max_step)
+            self.increment = dt
             if self.on_step is not None:
                 self.on_step(record)
             elapsed = time.perf_counter() - t_start
@@ -258,8 +262,6 @@ class LoadStepper:
             eta = elapsed * (1.0 - self.fraction) / done if done > 0 else math.nan
             self.log(f"step {self.step:4d}  load {record.load:.5g} ({100 * target:5.1f}%)  "
                      f"Newton {iterations:2d}  KSP {linear:4d}  cut {changes:3d}  ETA {eta:6.1f} s")
-            if result.iterations <= o.easy_iterations and cutbacks == 0:
-                dt = min(dt * o.growth, o.max_step)
         report.completed = self.fraction >= 1.0 - 1e-12
         report.final_fraction = self.fraction
         return report
