@@ -68,7 +68,8 @@ def main(argv: list[str]) -> int:
                            "cut_cells": epm.cells.count, "crack_area": epm.cells.area},
               parameters=vars(args) | {"E": params.E, "nu": params.nu, "eps_t": params.eps_t,
                                        "eps_c": params.eps_c, "c": params.c, "n": params.n},
-              load_scale=total, load_name="displacement")
+              load_scale=total, load_name="displacement",
+              checkpoint_every=args.checkpoint_every, restart=args.restart)
     code = run.execute(extra_summary=lambda: {"peak_force": float(np.max(run.column("force"), initial=0.0))})
     figures(run, law, domain)
     return code

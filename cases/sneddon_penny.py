@@ -70,7 +70,8 @@ def main(argv: list[str]) -> int:
               observables={"pressure": lambda: float(epm.pressure.value),
                            "opening_volume": lambda: 4 * compat.assemble_scalar(volume_form, domain.comm)},
               parameters={"E": args.E, "nu": args.nu, "p": args.pressure, "a": a, "cells": n},
-              load_scale=args.pressure, load_name="pressure")
+              load_scale=args.pressure, load_name="pressure",
+              checkpoint_every=args.checkpoint_every, restart=args.restart)
     code = run.execute(extra_summary=lambda: {
         "opening_volume": float(run.column("opening_volume")[-1]),
         "sneddon_volume": reference,

@@ -53,7 +53,8 @@ def _cell_fields(scene) -> dict[str, fem.Function]:
 
 def _cell_arrays(scene) -> dict[str, np.ndarray]:
     """Numpy state per local cell (cell order): the damage law's failure mode."""
-    return {"law.mode": h.mode for h in scene.hooks.hooks if isinstance(getattr(h, "mode", None), np.ndarray)}
+    modes = [h.mode for h in scene.hooks.hooks if isinstance(getattr(h, "mode", None), np.ndarray)]
+    return {"law.mode": modes[0]} if modes else {}
 
 
 def _dg0_view(f: fem.Function) -> tuple[np.ndarray, np.ndarray]:
@@ -164,7 +165,8 @@ def load(scene, directory: str | os.PathLike) -> dict:
     solver = scene.solver
     solver.force_scale = float(state["solver_force_scale"])
     if solver.force_scale > 0:
-        solver.snes.setTolerances(atol=max(solver.options.atol, solver.options.atol_scale * solver.force_scale))
+        o = solver.options
+        solver.snes.setTolerances(atol=max(o.atol, o.atol_scale * solver.force_scale))
     scene.set_load(float(state["fraction"]))
     return state
 

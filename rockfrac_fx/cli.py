@@ -14,12 +14,14 @@ from __future__ import annotations
 import argparse
 import re
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from rockfrac_fx.solver import LINEAR_SOLVERS, SolverOptions
 from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.stepping import StepperOptions
 from rockfrac_fx.validate import (
+    ParameterError,
     check_choice,
     check_finite_range,
     check_int_range,
@@ -70,6 +72,14 @@ def check_rule(name: str) -> str:
     return name
 
 
+def check_restart(value: str) -> str:
+    """A previous run's output directory holding a checkpoint (OUT/checkpoint/state.json)."""
+    if not (Path(value) / "checkpoint" / "state.json").is_file():
+        raise ParameterError(f"restart = {value!r}: no checkpoint/state.json in it "
+                             "(write one with --checkpoint-every)")
+    return value
+
+
 def add_common_arguments(p: argparse.ArgumentParser, out: str, rule: str | None = "bazant-oh-21",
                          steps: int = 100) -> None:
     strict(p)
@@ -98,6 +108,12 @@ def add_common_arguments(p: argparse.ArgumentParser, out: str, rule: str | None 
     checked(p, "--max-newton", type=int, default=30,
             check=lambda v: check_int_range("max-newton", v, 1, 1000),
             help="Newton iterations before a cut-back, in [1, 1000]")
+    checked(p, "--checkpoint-every", type=int, default=0,
+            check=lambda v: check_int_range("checkpoint-every", v, low=0),
+            help="write the full state to OUT/checkpoint every K steps (0: never), for --restart")
+    checked(p, "--restart", default=None, check=check_restart,
+            help="resume from the checkpoint of this previous run's output directory (same options; "
+                 "pass the same --out to keep appending to its history.csv)")
 
 
 def solver_options(args: argparse.Namespace) -> SolverOptions:

@@ -52,7 +52,9 @@ class RunOutput:
         comm.barrier()
         self._writers = []
         for group in _group_by_space(fields):
-            name = "_".join(f.name for f in group) + ("" if resume_step is None else f"_restart{resume_step:04d}")
+            name = "_".join(f.name for f in group)
+            if resume_step is not None:
+                name += f"_restart{resume_step:04d}"
             self._writers.append(compat.vtx_writer(comm, str(self.dir / f"{name}.bp"), group))
         self.columns = columns
         self._csv = None

@@ -157,8 +157,8 @@ class Run:
         self.output.write_summary(summary)
         self.output.close()
         self.summary = summary
-        if report.unstable_steps:
-            log0(self.comm, f"unstable growth (snap-back) at steps {report.unstable_steps}: see history.csv")
+        if unstable := summary["unstable_steps"]:
+            log0(self.comm, f"unstable growth (snap-back) at steps {unstable}: see history.csv")
         if not report.completed and max_steps is None:
             if self.comm.rank == 0:
                 print(f"error: {report.failure}; last converged state written to {self.output.dir}",

@@ -171,3 +171,19 @@ def test_tension_curve_serial_equals_parallel(comm):
     # homogeneous state: the bar's stress (reaction / area 1) is the material point's uniaxial stress
     point = drive(vmib_point(PARAMS, "lebedev-14"), "uniaxial-stress", 1.9 * PARAMS.eps_t, 20)
     np.testing.assert_allclose(curve_s[:, 1], point["stress"][1:], rtol=1e-6)
+
+
+def test_bound_on_new_broken_cells_cuts_back_and_reports_unstable(comm):
+    """max_new_broken = 0 forbids any cell to pass the bond peak in one step. In the homogeneous bar all
+    cells pass it together, so the stepper cuts back to its minimum step and then accepts the step,
+    flagged unstable with the reason, instead of hiding it; the run still completes."""
+    domain = box_mesh(comm, (1.0, 1.0, 2.0), (3, 3, 5))
+    law = vmib.VMIB(PARAMS, get_rule("lebedev-14"), max_new_broken=0)
+    fixed = [Fixed(Face("zmin"), (2,)), Fixed(Face("xmin"), (0,)), Fixed(Face("ymin"), (1,))]
+    scene = Scene(domain, law, fixed, [Displacement(Face("zmax"), 2, 2.0 * 1.6 * PARAMS.eps_t)])
+    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+                         StepperOptions(initial_step=0.1, max_step=0.1, min_step=0.1 / 8)).run()
+    assert report.completed
+    flagged = [r for r in report.records if r.unstable]
+    assert len(flagged) == 1 and "newly past the bond peak" in flagged[0].note
+    assert flagged[0].cutbacks == 3 and flagged[0].increment == pytest.approx(0.1 / 8)

@@ -1,0 +1,122 @@
+"""Checkpoint and restart: a run killed (SIGKILL) after a checkpoint and restarted from it ends in the
+same state as an uninterrupted run, serially and on 2 ranks; the killed run's outputs stay readable.
+
+The runs are subprocesses of tests/checkpoint_scene.py (damage + Weibull strength + EPM growth, 10 steps),
+launched directly or with `mpirun -n 2`, so these tests run only in the serial pass."""
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rockfrac_fx import checkpoint
+
+SCRIPT = Path(__file__).with_name("checkpoint_scene.py")
+ROOT = SCRIPT.parents[1]
+EVERY, KILL_AFTER, STEPS = 3, 4, 10   # killed after step 4: restarts from the checkpoint of step 3
+
+
+def launch(ranks: int, out: Path, *args: str, kill_after: int | None = None) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    env.pop("ROCKFRAC_TEST_KILL_AFTER_STEP", None)
+    if kill_after is not None:
+        env["ROCKFRAC_TEST_KILL_AFTER_STEP"] = str(kill_after)
+    launcher = [] if ranks == 1 else [shutil.which("mpirun") or "mpirun", "-n", str(ranks)]
+    cmd = [*launcher, sys.executable, str(SCRIPT), "--out", str(out), "--steps", str(STEPS), *args]
+    return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+
+
+def final_state(out: Path) -> dict[str, np.ndarray]:
+    state = checkpoint.read_state(out / "final")
+    with np.load(out / "final" / state["arrays"]) as data:
+        return {name: data[name] for name in data.files}
+
+
+def history(out: Path) -> list[dict]:
+    with open(out / "history.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def assert_same(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
+    assert sorted(a) == sorted(b)
+    for name in a:
+        x, y = a[name], b[name]
+        assert x.shape == y.shape, name
+        if x.dtype.kind in "biu":
+            np.testing.assert_array_equal(x, y, err_msg=name)
+        else:
+            scale = max(float(np.nanmax(np.abs(x), initial=0.0)), 1e-300)
+            np.testing.assert_allclose(x, y, rtol=1e-10, atol=1e-10 * scale, err_msg=name)
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_killed_and_restarted_run_equals_uninterrupted_run(tmp_path, ranks):
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    done = launch(ranks, full)
+    assert done.returncode == 0, done.stderr
+
+    crash = launch(ranks, killed, "--checkpoint-every", str(EVERY), kill_after=KILL_AFTER)
+    if ranks == 1:
+        assert crash.returncode == -signal.SIGKILL, crash.stderr
+    else:
+        assert crash.returncode != 0, crash.stdout
+    # the killed run's outputs are readable up to its last step, the checkpoint is the one of step 3
+    rows = history(killed)
+    assert [int(r["step"]) for r in rows] == list(range(1, KILL_AFTER + 1))
+    summary = json.loads((killed / "summary.json").read_text())
+    assert summary["steps"] == KILL_AFTER and not summary["completed"]
+    state = checkpoint.read_state(killed / "checkpoint")
+    assert state["step"] == EVERY and state["ranks"] == ranks
+    files = sorted(p.name for p in (killed / "checkpoint").iterdir())
+    assert files == [f"state-{EVERY:06d}.npz", "state.json"]
+
+    resumed = launch(ranks, killed, "--checkpoint-every", str(EVERY), "--restart", str(killed))
+    assert resumed.returncode == 0, resumed.stderr
+    assert "restart: step 3" in resumed.stdout
+
+    reference, restarted = final_state(full), final_state(killed)
+    assert reference["part.keys"].size > 0 and np.any(reference["cell.law.D"] > 0)
+    assert_same(reference, restarted)
+    # history.csv: one header, every step once, the same values as the uninterrupted run
+    a, b = history(full), history(killed)
+    assert [r["step"] for r in b] == [str(s) for s in range(1, STEPS + 1)]
+    for ra, rb in zip(a, b, strict=True):
+        assert ra.keys() == rb.keys()
+        np.testing.assert_allclose(float(rb["force"]), float(ra["force"]), rtol=1e-10)
+        assert {k: v for k, v in ra.items() if k != "force"} == {k: v for k, v in rb.items() if k != "force"}
+    summary = json.loads((killed / "summary.json").read_text())
+    assert summary["completed"] and summary["steps"] == STEPS
+
+
+@pytest.mark.serial
+def test_restart_from_another_rank_count(tmp_path):
+    """The checkpoint is keyed by original node and cell indices: written on 2 ranks, resumed on 1."""
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    assert launch(1, full).returncode == 0
+    launch(2, killed, "--checkpoint-every", str(EVERY), kill_after=EVERY)
+    assert checkpoint.read_state(killed / "checkpoint")["ranks"] == 2
+    resumed = launch(1, killed, "--restart", str(killed))
+    assert resumed.returncode == 0, resumed.stderr
+    a, b = final_state(full), final_state(killed)
+    np.testing.assert_array_equal(a["part.keys"], b["part.keys"])
+    for name in a:   # different partitions: same state up to the solver's round-off
+        scale = max(float(np.nanmax(np.abs(a[name]), initial=0.0)), 1e-300)
+        np.testing.assert_allclose(b[name], a[name], rtol=1e-6, atol=1e-6 * scale, err_msg=name)
+
+
+@pytest.mark.serial
+def test_restart_with_other_parameters_is_refused(tmp_path):
+    out = tmp_path / "run"
+    assert launch(1, out, "--checkpoint-every", "5").returncode == 0
+    refused = launch(1, out, "--restart", str(out), "--rtol", "1e-8")
+    assert refused.returncode == 2 and "rtol" in refused.stderr
+    missing = launch(1, tmp_path / "other", "--restart", str(tmp_path / "nowhere"))
+    assert missing.returncode == 2 and "checkpoint" in missing.stderr
