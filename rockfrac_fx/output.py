@@ -23,13 +23,13 @@ def write_json_atomic(path: Path, data: dict) -> None:
     """Write JSON to `path` via a temporary file and a rename (never a half-written file)."""
     tmp = path.with_suffix(path.suffix + ".tmp")
     with open(tmp, "w") as f:
-        json.dump(data, f, indent=1, default=_json_default)
+        json.dump(data, f, indent=1, default=json_default)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
 
 
-def _json_default(value):
+def json_default(value):
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, np.ndarray):

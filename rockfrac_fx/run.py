@@ -18,7 +18,7 @@ import numpy as np
 from dolfinx import fem
 
 from rockfrac_fx import checkpoint
-from rockfrac_fx.output import CrackWriter, RunOutput, _json_default, gather_polygons
+from rockfrac_fx.output import CrackWriter, RunOutput, gather_polygons, json_default
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.stepping import LoadStepper, StepperOptions, StepRecord
 from rockfrac_fx.validate import EXIT_NOT_CONVERGED, ParameterError
@@ -105,7 +105,7 @@ class Run:
 
     def _load_checkpoint(self, restart: str | Path) -> dict:
         state = checkpoint.load(self.scene, Path(restart) / "checkpoint")
-        now = json.loads(json.dumps(self.parameters, default=_json_default))
+        now = json.loads(json.dumps(self.parameters, default=json_default))
         differ = sorted(k for k in set(now) | set(state["parameters"])
                         if k not in RESTART_FREE and now.get(k) != state["parameters"].get(k))
         if differ:

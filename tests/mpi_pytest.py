@@ -15,7 +15,7 @@ if comm.rank > 0:
     log = os.open(f"results/pytest-rank{comm.rank}.log", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     os.dup2(log, 1)
     os.dup2(log, 2)
-code = int(pytest.main([*sys.argv[1:], "-p", "no:cacheprovider"]))
+code = int(pytest.main([*sys.argv[1:], "-p", "no:cacheprovider", "--color=no"]))
 codes = comm.allgather(code)
 if comm.rank == 0 and any(c != code for c in codes):
     print(f"pytest exit codes by rank: {codes} (see results/pytest-rank*.log)", flush=True)
