@@ -242,8 +242,19 @@ class LoadStepper:
                 iterations += result.iterations
                 linear += result.linear_iterations
                 if not result.converged:
-                    note = (note + "; " if note else "") + f"re-solve after cutting: {result.reason_name}"
-                    break
+                    # cutting released more than the step can carry: unstable growth, or a stop
+                    recovered = self._recover(u, target)
+                    if recovered is None:
+                        self.set_load(self.fraction)
+                        report.failure = (f"step {self.step + 1}: the re-solve after cutting {n} cells at "
+                                          f"load fraction {target:.6g} did not converge "
+                                          f"({result.reason_name}), nor did the recovery")
+                        report.final_fraction = self.fraction
+                        return report
+                    result, target, how = recovered
+                    unstable, dt = True, target - self.fraction
+                    note = (note + "; " if note else "") + f"unstable after cutting: {how}"
+                    self.log(f"step {self.step + 1}: {note}")
                 self.hooks.commit()
             else:
                 note = (note + "; " if note else "") + f"post-step loop stopped after {passes} passes"
