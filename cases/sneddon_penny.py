@@ -72,11 +72,13 @@ def main(argv: list[str]) -> int:
               parameters={"E": args.E, "nu": args.nu, "p": args.pressure, "a": a, "cells": n},
               load_scale=args.pressure, load_name="pressure",
               checkpoint_every=args.checkpoint_every, restart=args.restart)
-    code = run.execute(extra_summary=lambda: {
-        "opening_volume": float(run.column("opening_volume")[-1]),
-        "sneddon_volume": reference,
-        "volume_ratio": float(run.column("opening_volume")[-1]) / reference,
-        "crack_area": 4 * epm.cells.area(), "disc_area": float(np.pi * a**2)})
+    def volumes() -> dict:
+        volume = run.column("opening_volume")
+        computed = float(volume[-1]) if len(volume) else float("nan")   # nan: no step converged
+        return {"opening_volume": computed, "sneddon_volume": reference, "volume_ratio": computed / reference,
+                "crack_area": 4 * epm.cells.area(), "disc_area": float(np.pi * a**2)}
+
+    code = run.execute(extra_summary=volumes)
     log0(domain.comm, f"opening volume {run.summary['opening_volume']:.4e} m³, Sneddon {reference:.4e} m³, "
                       f"ratio {run.summary['volume_ratio']:.3f}")
     return code

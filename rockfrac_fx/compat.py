@@ -24,8 +24,15 @@ def vector_space(domain: mesh.Mesh, degree: int = 1) -> fem.FunctionSpace:
 
 
 def dg0_space(domain: mesh.Mesh, shape: tuple[int, ...] = ()) -> fem.FunctionSpace:
-    """Piecewise-constant space (one value, or `shape` values, per cell)."""
-    return fem.functionspace(domain, ("DG", 0, shape) if shape else ("DG", 0))
+    """Piecewise-constant space (one value, or `shape` values, per cell).
+
+    rockfrac_fx indexes DG0 arrays by local cell index (block i belongs to cell i); DOLFINx 0.9 numbers
+    DG0 dofs that way, and this checks it so a version that does not fails loudly here."""
+    space = fem.functionspace(domain, ("DG", 0, shape) if shape else ("DG", 0))
+    dofs = space.dofmap.list
+    if dofs.shape[1] != 1 or not np.array_equal(dofs[:, 0], np.arange(dofs.shape[0])):
+        raise RuntimeError("DG0 dofs are not numbered like the cells: compat.dg0_space needs a mapping")
+    return space
 
 
 def interpolation_points(space: fem.FunctionSpace) -> np.ndarray:

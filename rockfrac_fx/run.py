@@ -66,6 +66,7 @@ class Run:
                                 resume_step=None if resumed is None else resumed["step"])
         self.cracks = CrackWriter(self.output.dir, self.comm) if scene.epm is not None else None
         self.crack_polygons = None
+        self.last_crack = (scene.epm.cells.count(), scene.epm.cells.area()) if scene.epm is not None else None
         self.rows: list[dict] = []
         self.stepper = LoadStepper(scene.solver, scene.set_load, scene.hooks, stepper_options,
                                    on_step=self._record, load_scale=load_scale,
@@ -81,6 +82,8 @@ class Run:
         self.rows.append(row)
         self.output.write_row(row)
         self.output.write_fields(float(record.step))
+        if self.scene.epm is not None:
+            self.last_crack = (self.scene.epm.cells.count(), self.scene.epm.cells.area())
         if self.cracks is not None and (record.changes or not self.cracks.entries):
             self.crack_polygons = self.cracks.write(self.scene.epm.cells.partition, record.step)
         self.output.write_summary(self._progress())
@@ -118,7 +121,10 @@ class Run:
         self.stepper.increment = state["increment"]
         self.rows = state["rows"]
         if self.cracks is not None:
-            self.cracks.entries = [(t, f) for t, f in state["cracks"] if (self.output.dir / f).exists()]
+            # rank 0 looks at the files and tells the others: whether entries is empty decides collectives
+            kept = [(t, f) for t, f in state["cracks"] if (self.output.dir / f).exists()] \
+                if self.comm.rank == 0 else None
+            self.cracks.entries = self.comm.bcast(kept, root=0)
             self.crack_polygons = gather_polygons(self.scene.epm.cells.partition, self.comm)
         log0(self.comm, f"restart: step {self.stepper.step}, load fraction {self.stepper.fraction:.6g}")
 
@@ -145,8 +151,11 @@ class Run:
             "parameters": self.parameters,
             "outputs": {"history": "history.csv", "fields": [p.name for p in self.output.dir.glob("*.bp")]},
         }
+        summary["step_notes"] = {row["step"]: row["note"] for row in self.rows if row["note"]}
         if self.scene.epm is not None:
-            summary |= {"cut_cells": self.scene.epm.cells.count(), "crack_area": self.scene.epm.cells.area()}
+            # the crack of the last recorded step (a stopped step may have cut more, unconverged)
+            summary["cut_cells"] = self.last_crack[0]
+            summary["crack_area"] = self.last_crack[1]
             summary["outputs"]["cracks"] = "cracks.pvd"
         if report.last_result is not None and not report.completed:
             r = report.last_result

@@ -44,6 +44,7 @@ class SolverOptions:
 @dataclass(frozen=True)
 class SolveResult:
     converged: bool
+    at_floor: bool               # accepted: the line search stalled at the round-off floor
     reason: int                  # PETSc SNESConvergedReason (> 0 converged)
     iterations: int
     linear_iterations: int
@@ -140,7 +141,10 @@ class NewtonSolver:
         after a small change starts from a tiny residual that rtol alone could never reduce."""
         if iteration == 0 and norm > self.force_scale:
             self.force_scale = norm
-            snes.setTolerances(atol=max(self.options.atol, self.options.atol_scale * norm))
+            snes.setTolerances(atol=self._atol())
+
+    def _atol(self) -> float:
+        return max(self.options.atol, self.options.atol_scale * self.force_scale)
 
     def _residual(self, snes: PETSc.SNES, x: PETSc.Vec, b: PETSc.Vec) -> None:
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
@@ -166,15 +170,17 @@ class NewtonSolver:
         iterations take full steps (line search "basic"): a fixed-point iteration on the secant
         stiffness, which finds the post-snap-back equilibrium where damped Newton stalls."""
         compat.petsc_vec(self.u).copy(self.x)
-        self.snes.setTolerances(max_it=max_iterations or self.options.max_iterations)
         self._use_secant = secant and self.has_secant
         if self._use_secant:
             self._set_line_search("basic")
+        # after any setFromOptions: this solve's iteration limit and the round-off-floor atol
+        self.snes.setTolerances(max_it=max_iterations or self.options.max_iterations, atol=self._atol())
         try:
             self.snes.solve(None, self.x)
         finally:
             if self._use_secant:
                 self._set_line_search(self.options.line_search)
+                self.snes.setTolerances(max_it=self.options.max_iterations, atol=self._atol())
             self._use_secant = False
         self.x.copy(compat.petsc_vec(self.u))
         self.u.x.scatter_forward()
@@ -187,6 +193,7 @@ class NewtonSolver:
                     and norm <= self.options.floor_scale * self.force_scale)
         return SolveResult(
             converged=reason > 0 or at_floor,
+            at_floor=at_floor,
             reason=reason,
             iterations=int(self.snes.getIterationNumber()),
             linear_iterations=int(self.snes.getLinearSolveIterations()),

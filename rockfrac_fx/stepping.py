@@ -36,8 +36,8 @@ class StepHooks(Protocol):
         """Undo trial changes of the state back to the last committed step."""
 
     def force(self) -> int:
-        """No equilibrium near the last state: break the critical cells of the current (unconverged)
-        iterate explicitly; number broken (0: nothing to break)."""
+        """No equilibrium near the last state: break the critical cells of the current state (the
+        last converged one: deterministic and rank-independent) explicitly; number broken (0: none)."""
 
 
 def within_limit(count: Callable[[], int], limit: int | None, what: str, name: str) -> tuple[bool, str]:
@@ -158,9 +158,10 @@ class LoadStepper:
     def _recover(self, u: fem.Function, target: float) -> tuple[SolveResult, float, str] | None:
         """Unstable growth at the minimum step: no equilibrium near the last one at `target`.
 
-        First let the law break its critical cells explicitly (from the last, unconverged iterate)
-        and re-solve at the same load, up to `max_forced_breaks` times; then jump one `max_step`
-        ahead with secant iterations. Returns (result, load fraction, note) or None."""
+        First let the law break its critical cells explicitly (chosen in the current state: the last
+        converged one, or the state after the previous pass) and re-solve at the same load, up to
+        `max_forced_breaks` times; then jump one `max_step` ahead with secant iterations. Returns
+        (result, load fraction, note) or None."""
         o = self.options
         broken = 0
         for attempt in range(o.max_forced_breaks):
@@ -257,7 +258,10 @@ class LoadStepper:
                     self.log(f"step {self.step + 1}: {note}")
                 self.hooks.commit()
             else:
-                note = (note + "; " if note else "") + f"post-step loop stopped after {passes} passes"
+                note = (note + "; " if note else "") + (f"post-step loop reached its bound of {passes} "
+                                                        "passes: the state may still change at this load")
+            if result.at_floor:
+                note = (note + "; " if note else "") + "Newton stopped at the round-off floor"
             self.step += 1
             self.fraction = target
             record = StepRecord(self.step, target * self.load_scale, target, dt, iterations, linear,

@@ -136,4 +136,16 @@ def run_cli(main: Callable[[], int | None]) -> None:
         code = main()
     except (ParameterError, argparse.ArgumentError) as err:
         bad_input_exit(err)
+    except Exception:
+        # a failure on one rank (e.g. rank-0 file output) would leave the others waiting in a
+        # collective forever: show the traceback, then take the whole MPI job down
+        import traceback
+
+        traceback.print_exc()
+        sys.stderr.flush()
+        from mpi4py import MPI
+
+        if MPI.COMM_WORLD.size > 1:
+            MPI.COMM_WORLD.Abort(1)
+        sys.exit(1)
     sys.exit(code or 0)

@@ -35,8 +35,7 @@ class ElementPartition:
     (it follows the load fraction); `grow` turns the post-step cutting on."""
 
     def __init__(self, domain: mesh.Mesh, contact: ContactParameters | None = None,
-                 flaws: Sequence[Flaw] = (), pressure: float | None = None, grow: bool = True,
-                 max_new_cuts: int | None = None):
+                 flaws: Sequence[Flaw] = (), pressure: float | None = None, grow: bool = True):
         self.contact = contact or ContactParameters()
         self.contact.check()
         if pressure is not None:
@@ -44,7 +43,6 @@ class ElementPartition:
         self.domain = domain
         self.flaws = list(flaws)
         self.grow = grow
-        self.max_new_cuts = max_new_cuts
         self.cells = CutCells(domain)
         self.length_scale = _global_max_edge(domain)
         self._check_flaws_inside()
@@ -115,8 +113,6 @@ class ElementPartition:
         owned = np.asarray(owned, dtype=np.int32)
         new = ~self.cells.mask[owned]
         owned = owned[new]
-        if self.max_new_cuts is not None:
-            owned, new = owned[: self.max_new_cuts], np.flatnonzero(new)[: self.max_new_cuts]
         if self.domain.comm.allreduce(len(owned), op=MPI.SUM) == 0:
             return 0
         if normals is None:
@@ -130,7 +126,8 @@ class ElementPartition:
 
     # Observables -----------------------------------------------------------------------------
     def opening_volume(self, u: fem.Function, dx: ufl.Measure, pressurised_only: bool = True) -> fem.Form:
-        """Compiled form of Σ A_c ⟨w·n⟩ over (pressurised) cut cells: the crack's opening volume."""
+        """Compiled form of Σ A_c (w·n) over (pressurised) cut cells: the crack's opening volume
+        (signed: closure counts negative)."""
         _, g, _ = gap(u, self.cells)
         marker = self.cells.pressurised if pressurised_only else 1.0
         return compat.form(self.cells.weight * marker * g * dx)

@@ -258,12 +258,13 @@ class BondHistory:
         for cell in mine:
             past = trial[cell] >= self.peak
             kmax[cell, past] = self.broken
+        self.law.kappa_max.x.scatter_forward()
         self.update_integrity()
         return len(chosen)
 
     def cut_candidates(self, f_cut: float = 0.01) -> tuple[np.ndarray, None]:
         """Owned cells whose worst bond is fully softened (f ≤ f_cut), for the EPM to cut (normals:
-        None, i.e. along the most tensile principal stress)."""
+        None, i.e. along the most tensile principal strain)."""
         c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
         kappa_cut = (-np.log(f_cut) / c) ** (1 / n)
         kmax = self.law.kappa_max.x.array.reshape(-1, self.m)[: self.n_owned]
