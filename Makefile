@@ -37,6 +37,7 @@ lint:
 bench: env
 	$(FX) python3 bench/sphere_rules.py
 	$(FX) python3 bench/sneddon_refinement.py
+	$(FX) python3 bench/demo_tradeoffs.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache .ruff_cache

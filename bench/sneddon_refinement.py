@@ -8,13 +8,10 @@ against Sneddon's 16(1−ν²)pa³/(3E), the cut area against πa², and the wal
 
 import argparse
 import json
-import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from case_runs import ROOT, run_case
 
 
 def main() -> None:
@@ -25,14 +22,10 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.cells:
-            out = Path(tmp) / f"n{n}"
-            start = time.perf_counter()
-            subprocess.run([sys.executable, str(ROOT / "cases/sneddon_penny.py"), "--cells", str(n),
-                            "--out", str(out)], check=True, stdout=subprocess.DEVNULL)
-            s = json.loads((out / "summary.json").read_text())
+            s, wall = run_case("sneddon_penny.py", ["--cells", str(n)], Path(tmp) / f"n{n}")
             rows.append({"cells": n, "volume_ratio": s["volume_ratio"],
                          "area_ratio": s["crack_area"] / s["disc_area"], "cut_cells": s["cut_cells"],
-                         "wall_s": time.perf_counter() - start})
+                         "wall_s": wall})
             print(rows[-1], flush=True)
     docs = Path(args.docs)
     docs.mkdir(exist_ok=True)
