@@ -51,7 +51,10 @@ def main() -> None:
         lines.append(f"| {r['variant']} | {r['steps']} | {r['unstable_steps']} | "
                      f"{r['peak_force'] / reference['peak_force']:.4f} | {r['crack_area']:.5f} | "
                      f"{r['wall_s'] / base['wall_s']:.2f} |")
-    lines += ["", f"Baseline wall time: {base['wall_s']:.1f} s (includes start-up and cached JIT loads).", ""]
+    lines += ["", f"Baseline wall time: {base['wall_s']:.1f} s. Wall times include start-up (imports, mesh, "
+              "loading cached forms) and the first compile of forms not cached yet (a new rule); on a scene "
+              "this small they dominate, so the step count and tolerance barely show in the time, while "
+              "the peak force shows what they buy.", ""]
     (docs / "demo_tradeoffs.md").write_text("\n".join(lines))
 
 
