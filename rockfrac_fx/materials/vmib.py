@@ -255,9 +255,9 @@ class BondHistory:
         offers = self.comm.allgather(list(zip(-worst[order], keys, strict=True)))
         chosen = sorted(o for rank_offers in offers for o in rank_offers)[:count]
         mine = order[np.isin(keys, [key for _, key in chosen])]
-        for cell in mine:
-            past = trial[cell] >= self.peak
-            kmax[cell, past] = self.broken
+        rows = kmax[mine]
+        rows[trial[mine] >= self.peak] = self.broken   # the bonds of the chosen cells past the peak
+        kmax[mine] = rows
         self.law.kappa_max.x.scatter_forward()
         self.update_integrity()
         return len(chosen)
