@@ -228,8 +228,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=200, help="number of equal strain increments")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.add_argument("--list-rules", action="store_true", help="print the sphere rules as JSON and exit")
-    p.add_argument("--E", type=float, default=30.5e9, help="Young's modulus [Pa]")
-    p.add_argument("--nu", type=float, default=0.2, help="Poisson's ratio")
+    p.add_argument("--E", type=float, default=None,
+                   help="Young's modulus [Pa] (default: the model's, 30.5e9 vmib, 73.5e9 damage)")
+    p.add_argument("--nu", type=float, default=None,
+                   help="Poisson's ratio (default: the model's, 0.2 vmib, 0.25 damage)")
     v = p.add_argument_group("vmib")
     d = vmib.VMIBParameters()
     v.add_argument("--rule", default="bazant-oh-21", help="sphere rule (see --list-rules)")
@@ -258,6 +260,9 @@ def check_arguments(args: argparse.Namespace) -> None:
     """Every option, before anything is built: the model's parameters with their full ranges, and the
     other model's own options too (a bad value there is a mistake even if this run ignores it)."""
     check_choice("model", args.model, MODELS)
+    defaults = vmib.VMIBParameters() if args.model == "vmib" else damage.DamageParameters()
+    args.E = defaults.E if args.E is None else args.E   # the paper's tables: 1 (VMIB), 2 (damage)
+    args.nu = defaults.nu if args.nu is None else args.nu
     check_choice("path", args.path, PATHS)
     check_int_range("steps", args.steps, low=2, high=10**6)
     check_finite_range("max-strain", args.max_strain, low=-0.5, high=0.5)
