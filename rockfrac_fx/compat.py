@@ -45,12 +45,6 @@ def expression(expr: ufl.core.expr.Expr, space: fem.FunctionSpace) -> fem.Expres
     return fem.Expression(expr, interpolation_points(space))
 
 
-def quadrature_space(domain: mesh.Mesh, degree: int, shape: tuple[int, ...] = ()) -> fem.FunctionSpace:
-    """Quadrature-point space of the given degree (for fields living at quadrature points)."""
-    el = basix.ufl.quadrature_element(domain.basix_cell(), value_shape=shape, degree=degree)
-    return fem.functionspace(domain, el)
-
-
 def form(expr: ufl.Form) -> fem.Form:
     return fem.form(expr)
 
@@ -139,12 +133,6 @@ def vtx_writer(comm: MPI.Comm, filename: str, functions: list[fem.Function]):
     from dolfinx.io import VTXWriter
 
     return VTXWriter(comm, filename, functions, engine="BP4")
-
-
-def xdmf_file(comm: MPI.Comm, filename: str, mode: str = "w"):
-    from dolfinx.io import XDMFFile
-
-    return XDMFFile(comm, filename, mode)
 
 
 def rigid_body_modes(space: fem.FunctionSpace) -> PETSc.NullSpace:
