@@ -62,6 +62,7 @@ class CutCells:
         self.weight = fem.Function(scalar, name="cut_area_per_volume")
         self.normal = fem.Function(vector, name="crack_normal")
         self.gap = fem.Function(vector, name="gap_vector")
+        self.wet_vertices = fem.Function(compat.vertex_space(domain))   # workspace of the post-step
         self.vertices = compat.cell_vertex_coordinates(domain)
         self.volume = np.abs(np.einsum("ij,ij->i", np.cross(self.vertices[:, 1] - self.vertices[:, 0],
                                                             self.vertices[:, 2] - self.vertices[:, 0]),

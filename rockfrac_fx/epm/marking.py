@@ -10,7 +10,7 @@ Vectorised numpy; owners decide.
 from __future__ import annotations
 
 import numpy as np
-from dolfinx import fem, mesh
+from dolfinx import mesh
 
 from rockfrac_fx import compat
 from rockfrac_fx.epm.contact import CutCells
@@ -35,9 +35,9 @@ def cut_through_centroids(cells: CutCells, candidates: np.ndarray, normals: np.n
 def touches_pressurised(domain: mesh.Mesh, cells: CutCells, candidates: np.ndarray) -> np.ndarray:
     """Bool per candidate: shares a vertex with a pressurised cut cell, wherever that cell is owned
     (collective: wet vertices are accumulated across ranks through a P1 field)."""
-    space = compat.vertex_space(domain)
-    dofs = space.dofmap.list
-    wet = fem.Function(space)
+    wet = cells.wet_vertices
+    dofs = wet.function_space.dofmap.list
+    wet.x.array[:] = 0.0
     owned_wet = np.flatnonzero(cells.pressurised.x.array[: cells.n_owned] > 0.5)
     wet.x.array[dofs[owned_wet].ravel()] = 1.0
     compat.accumulate_ghosts(wet)
