@@ -1,0 +1,149 @@
+"""What every case script shares around its scene: options, standard observables, the run, figures.
+
+A case script builds only its scene (mesh, flaws, material, loading) and hands it to `run_case`:
+
+    args = case_parser(__doc__, out="results/two_cracks", steps=120, nodes=(12, 24, 34)).parse_args(argv)
+    ...                                   # mesh, flaws, law, scene
+    return run_case(scene, law, args, title="two horizontal cracks", load_scale=total)
+
+`run_case` records per step the load, the reaction of the first driven face (if any), the damaged
+cells, the cut cells and the crack area (plus the case's own observables), writes history.csv, the
+fields (displacement and the damage measure, VTX), the crack surfaces (cracks.pvd), summary.json and
+three PNG figures: the load curve, the damaged cells and the crack surface.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from dolfinx import fem
+
+from rockfrac_fx.cli import add_common_arguments, checked, stepper_options
+from rockfrac_fx.loading import bounding_box
+from rockfrac_fx.materials.damage import Damage
+from rockfrac_fx.materials.vmib import VMIB
+from rockfrac_fx.output import gather_cells, plot_curve, render_cells, render_cracks
+from rockfrac_fx.run import Run, log0
+from rockfrac_fx.scene import Scene
+from rockfrac_fx.validate import check_int_range
+
+MAX_NODES = 400
+
+
+def check_nodes(values: list[int]) -> list[int]:
+    for axis, n in zip("xyz", values, strict=True):
+        check_int_range(f"nodes ({axis})", n, low=3, high=MAX_NODES)
+    return values
+
+
+def case_parser(doc: str, out: str, steps: int, rule: str | None = "bazant-oh-21",
+                nodes: tuple[int, int, int] | None = None) -> argparse.ArgumentParser:
+    """The common options (rockfrac_fx.cli) and, for box meshes, `--nodes nx ny nz` (paper's default)."""
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_common_arguments(p, out=out, rule=rule, steps=steps)
+    if nodes is not None:
+        checked(p, "--nodes", type=int, nargs=3, default=list(nodes), check=check_nodes,
+                help=f"grid nodes nx ny nz (5 tets per grid cell), each in [3, {MAX_NODES}]; the default "
+                     "is the paper's mesh")
+    return p
+
+
+def damage_field(law: VMIB | Damage) -> tuple[fem.Function, np.ndarray]:
+    """The law's DG0 state field to write (VMIB: bond integrity; damage: D) and the damage measure in
+    [0, 1] per local cell (VMIB: 1 − integrity; damage: D)."""
+    if isinstance(law, VMIB):
+        return law.history.integrity, 1.0 - law.history.integrity.x.array
+    return law.D, law.D.x.array
+
+
+def damaged_cells(law: VMIB | Damage, threshold: float = 0.5) -> int:
+    """Global number of owned cells whose damage measure exceeds `threshold`."""
+    n = law.history.n_owned
+    local = int(np.count_nonzero(damage_field(law)[1][:n] > threshold))
+    return int(law.history.comm.allreduce(local))
+
+
+def material_parameters(law: VMIB | Damage) -> dict:
+    """The law's parameters as numbers for summary.json; a heterogeneous one (a Weibull field) as its
+    mean over the mesh's cells."""
+    if isinstance(law, VMIB):
+        names = ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")
+        return {name: float(getattr(law.params, name)) for name in names} | {"rule": law.rule.name}
+    values: dict = {"tension_onset": law.params.tension_onset, "D_max": law.params.D_max}
+    comm, n = law.history.comm, law.history.n_owned
+    for name, c in law.const.items():
+        if isinstance(c, fem.Function):
+            total, count = comm.allreduce(np.array([c.x.array[:n].sum(), n]))   # DG0: dof = cell
+            values[f"{name}_mean"] = float(total / count)
+        else:
+            values[name] = float(c.value)
+    return values
+
+
+@dataclass(frozen=True)
+class Curve:
+    """The load curve figure: history columns and the factors that turn them into the plotted units."""
+    x: str = "displacement"
+    y: str = "force"
+    xlabel: str = "top displacement [mm]"
+    ylabel: str = "reaction force [kN]"
+    x_scale: float = 1e3
+    y_scale: float = 1e-3
+
+
+def run_case(scene: Scene, law: VMIB | Damage, args: argparse.Namespace, *, title: str, load_scale: float,
+             load_name: str = "displacement", curve: Curve = Curve(),
+             observables: dict[str, Callable[[], float]] | None = None, parameters: dict | None = None,
+             extra_summary: Callable[[], dict] | None = None) -> int:
+    """Step the scene to the full load with the standard observables and outputs; the exit code."""
+    domain, epm = scene.domain, scene.epm
+    standard: dict[str, Callable[[], float]] = {}
+    if load_name == "pressure":
+        standard["pressure"] = lambda: float(epm.pressure.value)
+    else:
+        standard[load_name] = lambda: scene.boundary.values[0].value.item()
+        standard["force"] = lambda: scene.reactions()[0]
+    standard["damaged_cells"] = lambda: damaged_cells(law)
+    if epm is not None:
+        standard |= {"cut_cells": epm.cells.count, "crack_area": epm.cells.area}
+    field, _ = damage_field(law)
+    log0(domain.comm, f"{scene.name}: {domain.topology.index_map(3).size_global} tets, "
+                      f"{epm.cells.count() if epm is not None else 0} cells cut by flaws, "
+                      f"{domain.comm.size} rank(s)")
+    run = Run(scene, args.out, stepper_options(args), fields=[scene.u, field],
+              observables=standard | (observables or {}),
+              parameters=vars(args) | material_parameters(law) | (parameters or {}),
+              load_scale=load_scale, load_name=load_name,
+              checkpoint_every=args.checkpoint_every, restart=args.restart)
+
+    def summary() -> dict:
+        peak = {}
+        if "force" in standard:
+            peak["peak_force"] = float(np.max(np.abs(run.column("force")), initial=0.0))
+        return peak | (extra_summary() if extra_summary is not None else {})
+
+    code = run.execute(extra_summary=summary)
+    figures(run, law, title, curve)
+    return code
+
+
+def figures(run: Run, law: VMIB | Damage, title: str, curve: Curve) -> None:
+    """load_curve.png, damage.png (cells with damage > 0.1) and cracks.png in the run's directory."""
+    domain = run.scene.domain
+    _, damage = damage_field(law)
+    gathered = gather_cells(domain, damage > 0.1, damage)
+    lo, hi = bounding_box(domain)
+    if domain.comm.rank != 0:
+        return
+    out = run.output.dir
+    x, y = curve.x_scale * run.column(curve.x), curve.y_scale * run.column(curve.y)
+    plot_curve(out / "load_curve.png", x, y, curve.xlabel, curve.ylabel, title, run.column("unstable") > 0)
+    bounds = np.array([lo, hi])
+    render_cells(out / "damage.png", *gathered, bounds, f"{title}: damage (cells > 0.1)", "damage")
+    if run.crack_polygons is not None:
+        render_cracks(out / "cracks.png", run.crack_polygons, bounds,
+                      f"{title}: crack surface ({len(run.crack_polygons)} cut cells)")
