@@ -236,3 +236,19 @@ def render_cracks(path: Path, polygons: np.ndarray, bounds: np.ndarray, title: s
     plotter.view_isometric()
     plotter.screenshot(str(path))
     plotter.close()
+
+
+def read_crack_sections(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids (k, 3) and unit normals (k, 3) of the sections in a crack_NNNN.vtp (post-processing)."""
+    import pyvista as pv
+
+    surface = pv.read(str(path))
+    faces, centroids, normals = surface.faces, [], []
+    i = 0
+    while i < len(faces):
+        corners = surface.points[faces[i + 1: i + 1 + faces[i]]]
+        normal = np.cross(corners[1] - corners[0], corners[2] - corners[0])
+        centroids.append(corners.mean(axis=0))
+        normals.append(normal / np.linalg.norm(normal))
+        i += faces[i] + 1
+    return np.reshape(centroids, (-1, 3)), np.reshape(normals, (-1, 3))

@@ -21,3 +21,10 @@ def pytest_collection_modifyitems(config, items):
 def shared_tmp(tmp_path, comm):
     """A temporary directory that every rank sees (rank 0's), for outputs written collectively."""
     return comm.bcast(str(tmp_path), root=0)
+
+
+@pytest.fixture(scope="module")
+def module_tmp(tmp_path_factory):
+    """Like shared_tmp, one per test module: for a case run that several tests read."""
+    path = str(tmp_path_factory.mktemp("case")) if MPI.COMM_WORLD.rank == 0 else None
+    return MPI.COMM_WORLD.bcast(path, root=0)

@@ -1,0 +1,87 @@
+"""Paper case 1: two sawed horizontal rectangular cracks in a block pulled in tension (VMIB + EPM).
+
+Scene (paper, Figs. 2–3; Table 1 rock: E = 30.5 GPa, ν = 0.2, ε_t = 0.105e-3, c = 0.15, n = 4, contact
+K_n = 1 GPa, K_s = 1e-8 GPa, h = 1 mm): a cubic specimen meshed by 12 × 24 × 34 nodes, 5 tets per grid
+cell (41,745 tets), pulled along z by displacement control in 120 steps of Δd = 0.025 ε_t L.
+The paper's text gives neither the dimensions nor the flaw geometry; ours (its "× 1" in Δd is L = 1 m):
+- the cube is 1 m; the cracks are sawed through the whole thickness (x) and are horizontal (normal z),
+  0.3 m long in y, centred at (y, z) = (0.4, 0.45) and (0.6, 0.55): their inner tips overlap by 0.1 m, so
+  the growing cracks feel each other, deviate toward each other and coalesce;
+- the bottom face is held in z, the top face moves up; the centres of both faces are held in x and y
+  (rigid-body motion only). The scene is then symmetric under the half-turn about the x axis through
+  the centre, and so is the mesh when ny + nz is even (the paper's 24 + 34 is).
+Cracks grow from the four tips (mode I: cut normals along z, the most tensile principal strain of each
+fully softened cell); the flaw planes are put half a cell off the grid's node planes.
+
+    make two-horizontal-cracks   # bin/fx mpirun -n 2 python3 cases/two_horizontal_cracks.py
+"""
+
+import sys
+
+from mpi4py import MPI
+
+from meshes.box import box_mesh, grid_spacing
+from rockfrac_fx.case import case_parser, run_case
+from rockfrac_fx.cli import checked, solver_options
+from rockfrac_fx.epm.contact import ContactParameters
+from rockfrac_fx.epm.flaws import rectangle
+from rockfrac_fx.epm.method import ElementPartition
+from rockfrac_fx.loading import Displacement, Face, Fixed, Point
+from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
+from rockfrac_fx.scene import Scene
+from rockfrac_fx.sphere import get_rule
+from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
+
+L = 1.0
+
+
+def main(argv: list[str]) -> int:
+    p = case_parser(__doc__, out="results/two_horizontal_cracks", steps=120, nodes=(12, 24, 34))
+    checked(p, "--increment", type=float, default=0.025,
+            check=lambda v: check_finite_range("increment", v, low=0.0, high=1.0, low_open=True),
+            help="top displacement per step in units of ε_t·L, in (0, 1]")
+    checked(p, "--length", type=float, default=0.3,
+            check=lambda v: check_finite_range("length", v, low=0.0, high=0.45, low_open=True),
+            help="crack length along y [m], in (0, 0.45]")
+    checked(p, "--overlap", type=float, default=0.1,
+            check=lambda v: check_finite_range("overlap", v, low=-0.3, high=0.3),
+            help="overlap of the inner tips along y [m] (negative: a gap), in [-0.3, 0.3]")
+    checked(p, "--spacing", type=float, default=0.1,
+            check=lambda v: check_finite_range("spacing", v, low=0.0, high=0.5, low_open=True),
+            help="vertical distance between the crack planes [m], in (0, 0.5]")
+    args = p.parse_args(argv)
+    params = VMIBParameters()
+    _, hy, hz = grid_spacing((L, L, L), args.nodes)
+    half = args.length / 2
+    if args.length - args.overlap / 2 > L / 2 - hy:
+        raise ParameterError(f"length = {args.length}, overlap = {args.overlap}: the outer tips must stay a "
+                             f"cell inside the block (length − overlap/2 ≤ {L / 2 - hy:.4g} m)")
+
+    planes = [off_grid(L / 2 + sign * args.spacing / 2, hz) for sign in (-1, 1)]
+    if planes[1] - planes[0] < hz:
+        raise ParameterError(f"spacing = {args.spacing}: both cracks fall in one cell layer of height "
+                             f"{hz:.4g} m; use spacing ≥ {hz:.4g} m or more nodes along z")
+
+    domain = box_mesh(MPI.COMM_WORLD, (L, L, L), tuple(args.nodes))
+    flaws = [rectangle((L / 2, L / 2 + sign * (half - args.overlap / 2), z), (0, 0, 1), (0, 1, 0), half, L,
+                       name=name) for sign, z, name in zip((-1, 1), planes, ("lower", "upper"), strict=True)]
+    epm = ElementPartition(domain, ContactParameters(), flaws=flaws, grow=True)
+    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken)
+    total = args.steps * args.increment * params.eps_t * L
+    centre = (L / 2, L / 2)
+    scene = Scene(domain, law,
+                  fixed=[Fixed(Face("zmin"), (2,)), Fixed(Point((*centre, 0.0)), (0, 1)),
+                         Fixed(Point((*centre, L)), (0, 1))],
+                  driven=[Displacement(Face("zmax"), 2, total)],
+                  solver_options=solver_options(args), epm=epm, name="two_horizontal_cracks")
+    return run_case(scene, law, args, title="two horizontal cracks in tension", load_scale=total)
+
+
+def off_grid(z: float, h: float) -> float:
+    """The grid plane nearest to z moved to the middle of its cell layer (a flaw on a node plane would
+    touch nodes instead of cutting cells)."""
+    return (round(z / h - 0.5) + 0.5) * h
+
+
+if __name__ == "__main__":
+    run_cli(lambda: main(sys.argv[1:]))

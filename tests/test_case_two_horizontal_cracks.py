@@ -1,0 +1,86 @@
+"""cases/two_horizontal_cracks.py (paper case 1) on a small mesh, until the cracks first grow."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+from scipy.spatial import cKDTree
+
+from cases.two_horizontal_cracks import L, main
+from meshes.box import grid_spacing
+from rockfrac_fx.materials.vmib import VMIBParameters
+from rockfrac_fx.output import read_crack_sections
+from rockfrac_fx.validate import ParameterError
+
+# ny + nz even: the mesh is invariant under the scene's half-turn about the x axis. lebedev-14 integrates
+# the elastic tensor exactly (degree 5 ≥ 4); 4 steps of 0.2 ε_t·L reach past the first growth.
+NODES = (6, 8, 12)
+ARGS = ["--nodes", *map(str, NODES), "--rule", "lebedev-14", "--steps", "4", "--increment", "0.2"]
+
+
+@pytest.fixture(scope="module")
+def run(module_tmp):
+    out = Path(module_tmp) / "two_horizontal_cracks"
+    assert main([*ARGS, "--out", str(out)]) == 0
+    MPI.COMM_WORLD.barrier()
+    history = np.genfromtxt(out / "history.csv", delimiter=",", names=True, dtype=None, encoding=None)
+    return out, json.loads((out / "summary.json").read_text()), history
+
+
+def first_growth(out: Path, history) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids and normals of the sections cut at the first step that cut cells."""
+    step = int(history["step"][np.flatnonzero(history["changes"] > 0)[0]])
+    c0, _ = read_crack_sections(out / "cracks" / "crack_0000.vtp")
+    c, n = read_crack_sections(out / "cracks" / f"crack_{step:04d}.vtp")
+    new = cKDTree(c0).query(c)[0] > 1e-9
+    return c[new], n[new]
+
+
+def test_first_growth_is_mode_one_from_the_tips(run):
+    """The first new cuts extend the flaws in their own planes: each lies within one cell layer of a
+    flaw plane and outside that flaw's interior (beyond a tip, one cell of slack), with a normal within
+    10° of z (mode I: by the flaw's mirror symmetry the most tensile strain ahead of a tip is along z; the
+    other crack and the coarse mesh turn it slightly)."""
+    out, _, history = run
+    centroids, normals = first_growth(out, history)
+    assert len(centroids) > 0
+    _, hy, hz = grid_spacing((L, L, L), NODES)
+    crack_z = np.array([0.45, 0.55])             # the planes of the flaws (half a cell off the grid)
+    crack_y = np.array([0.4, 0.6])               # their centres; length 0.3 m
+    nearest = np.argmin(np.abs(centroids[:, 2, None] - crack_z), axis=1)
+    assert np.all(np.abs(centroids[:, 2] - crack_z[nearest]) <= hz)
+    assert np.all(np.abs(centroids[:, 1] - crack_y[nearest]) >= 0.15 - hy)
+    assert np.abs(normals[:, 2]).min() >= np.cos(np.radians(10))
+
+
+def test_first_growth_has_the_scene_half_turn_symmetry(run):
+    """Mesh, flaws and loading are invariant under (x, y, z) → (x, L − y, L − z): so are the new cuts
+    (centroids matched to 1e-9 m: round-off of the coordinates only)."""
+    out, _, history = run
+    centroids, _ = first_growth(out, history)
+    turned = centroids * [1, -1, -1] + [0, L, L]
+    assert cKDTree(centroids).query(turned)[0].max() < 1e-9
+
+
+def test_response_is_bounded_by_the_intact_block_and_outputs_agree(run):
+    """Before growth the block is at most as stiff as the intact one, E·A/L (cutting and bond softening
+    only remove stiffness; with lebedev-14 the VMIB elastic tensor is exact). The summary's crack is the
+    last history row's."""
+    _, summary, history = run
+    params = VMIBParameters()
+    assert 0 < history["force"][0] <= params.E * L**2 * history["displacement"][0] / L
+    assert summary["completed"]
+    assert summary["cut_cells"] == history["cut_cells"][-1]
+    assert summary["crack_area"] == pytest.approx(history["crack_area"][-1], rel=1e-12)
+    assert summary["peak_force"] == pytest.approx(np.abs(history["force"]).max(), rel=1e-12)
+
+
+@pytest.mark.parametrize("option, value, named", [("--spacing", "0.05", "spacing"),
+                                                   ("--increment", "0", "increment"),
+                                                   ("--length", "0.5", "length")])
+def test_bad_geometry_is_refused_with_the_parameter_named(option, value, named, shared_tmp):
+    args = ["--nodes", *map(str, NODES), option, value, "--out", str(Path(shared_tmp) / "bad")]
+    with pytest.raises(ParameterError, match=named):
+        main(args)
