@@ -20,7 +20,7 @@ import sys
 
 from mpi4py import MPI
 
-from meshes.box import box_mesh, grid_spacing
+from meshes.box import box_mesh, grid_spacing, mid_layer
 from rockfrac_fx.case import case_parser, run_case
 from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.epm.contact import ContactParameters
@@ -57,7 +57,7 @@ def main(argv: list[str]) -> int:
         raise ParameterError(f"length = {args.length}, overlap = {args.overlap}: the outer tips must stay a "
                              f"cell inside the block (length − overlap/2 ≤ {L / 2 - hy:.4g} m)")
 
-    planes = [off_grid(L / 2 + sign * args.spacing / 2, hz) for sign in (-1, 1)]
+    planes = [mid_layer(L / 2 + sign * args.spacing / 2, hz) for sign in (-1, 1)]
     if planes[1] - planes[0] < hz:
         raise ParameterError(f"spacing = {args.spacing}: both cracks fall in one cell layer of height "
                              f"{hz:.4g} m; use spacing ≥ {hz:.4g} m or more nodes along z")
@@ -75,12 +75,6 @@ def main(argv: list[str]) -> int:
                   driven=[Displacement(Face("zmax"), 2, total)],
                   solver_options=solver_options(args), epm=epm, name="two_horizontal_cracks")
     return run_case(scene, law, args, title="two horizontal cracks in tension", load_scale=total)
-
-
-def off_grid(z: float, h: float) -> float:
-    """The grid plane nearest to z moved to the middle of its cell layer (a flaw on a node plane would
-    touch nodes instead of cutting cells)."""
-    return (round(z / h - 0.5) + 0.5) * h
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from mpi4py import MPI
 if TYPE_CHECKING:
     from dolfinx.mesh import Mesh
 
-__all__ = ["box_cell_count", "box_mesh", "box_points_cells", "grid_spacing", "signed_volumes"]
+__all__ = ["box_cell_count", "box_mesh", "box_points_cells", "grid_spacing", "mid_layer", "signed_volumes"]
 
 # Local corner (a, b, c) ∈ {0,1}³ of a hexahedron has local index a + 2b + 4c.
 _CORNERS = np.array([(a, b, c) for c in (0, 1) for b in (0, 1) for a in (0, 1)], dtype=np.int64)
@@ -55,6 +55,13 @@ def grid_spacing(lengths: Sequence[float], nodes: Sequence[int]) -> tuple[float,
     L = _as_triple(lengths, "lengths", float)
     n = _as_triple(nodes, "nodes", int)
     return tuple(Li / (ni - 1) for Li, ni in zip(L, n, strict=True))
+
+
+def mid_layer(coordinate: float, spacing: float) -> float:
+    """The node plane nearest to `coordinate` moved to the middle of its cell layer (origin 0): where a
+    flaw plane cuts the cells of one layer cleanly instead of touching nodes. Symmetric: for a box of
+    length (n−1)·spacing, mid_layer(L − x) = L − mid_layer(x) (but at exact ties)."""
+    return (round(coordinate / spacing - 0.5) + 0.5) * spacing
 
 
 def box_cell_count(nodes: Sequence[int]) -> int:

@@ -60,10 +60,14 @@ def damage_field(law: VMIB | Damage) -> tuple[fem.Function, np.ndarray]:
     return law.D, law.D.x.array
 
 
-def damaged_cells(law: VMIB | Damage, threshold: float = 0.5) -> int:
-    """Global number of owned cells whose damage measure exceeds `threshold`."""
+def damaged_cells(law: VMIB | Damage, threshold: float = 0.5, within: fem.Function | None = None) -> int:
+    """Global number of owned cells whose damage measure exceeds `threshold` (among the cells where the
+    DG0 0/1 field `within` is 1)."""
     n = law.history.n_owned
-    local = int(np.count_nonzero(damage_field(law)[1][:n] > threshold))
+    damaged = damage_field(law)[1][:n] > threshold
+    if within is not None:
+        damaged &= within.x.array[:n] > 0.5
+    local = int(np.count_nonzero(damaged))
     return int(law.history.comm.allreduce(local))
 
 

@@ -125,11 +125,15 @@ class ElementPartition:
         return self.cells.add(part, pressurised=wet)
 
     # Observables -----------------------------------------------------------------------------
-    def opening_volume(self, u: fem.Function, dx: ufl.Measure, pressurised_only: bool = True) -> fem.Form:
+    def opening_volume(self, u: fem.Function, dx: ufl.Measure, pressurised_only: bool = True,
+                       region: fem.Function | None = None) -> fem.Form:
         """Compiled form of Σ A_c (w·n) over (pressurised) cut cells: the crack's opening volume
-        (signed: closure counts negative)."""
+        (signed: closure counts negative); `region`, a DG0 0/1 field, restricts it to some cells
+        (e.g. one of several cracks)."""
         _, g, _ = gap(u, self.cells)
         marker = self.cells.pressurised if pressurised_only else 1.0
+        if region is not None:
+            marker = marker * region
         return compat.form(self.cells.weight * marker * g * dx)
 
 

@@ -1,0 +1,107 @@
+"""Paper case 4: three parallel transverse hydraulic fractures from a horizontal well (VMIB + EPM + pressure).
+
+Scene (paper, Figs. 11–12; Table 1 rock and contact): a block meshed by 30 × 44 × 30 nodes, 5 tets per
+grid cell (180,815 tets), the well along y. Three fractures normal to the well are pressurised by the
+fluid pumped into them, Δp = 75 kPa per step for 142 steps (10.65 MPa). The well itself is small and
+neglected. The paper's text gives neither the dimensions nor the fracture sizes; ours:
+- the block is 1 × 1.5 × 1 m (cells ≈ 3.4 mm cubes at the paper's nodes), the well axis x = z = 0.5 m;
+- the fractures are discs of radius 0.15 m centred on the well at y = 0.75 m and 0.75 ± 0.2 m;
+- the block is a piece of a larger rock mass: every face is on rollers (no normal displacement).
+Scene and mesh are then invariant under the half-turn about the vertical axis through the centre when
+nx + ny is even (the paper's 30 + 44 is), which maps one outer fracture onto the other.
+Expected (the paper): the outer fractures open and grow faster than the middle one, which the pressure
+in its neighbours confines (stress shadow); at high pressure the rock between them fails in compression.
+New cuts that touch a pressurised crack are pressurised too: the fluid follows the crack. history.csv
+records, per fracture (lower/middle/upper in y), the opening volume, the crack area and the number of
+damaged cells (bond integrity < 0.5) of the cells in its slab of the block (half-way to the neighbours).
+
+    make hydraulic-fractures   # bin/fx mpirun -n 2 python3 cases/hydraulic_fractures.py
+"""
+
+import sys
+
+import numpy as np
+from dolfinx import fem
+from mpi4py import MPI
+
+from meshes.box import box_mesh, grid_spacing, mid_layer
+from rockfrac_fx import compat
+from rockfrac_fx.case import Curve, case_parser, damaged_cells, run_case
+from rockfrac_fx.cli import checked, solver_options
+from rockfrac_fx.epm.contact import ContactParameters
+from rockfrac_fx.epm.flaws import disc
+from rockfrac_fx.epm.method import ElementPartition
+from rockfrac_fx.loading import Face, Fixed
+from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
+from rockfrac_fx.scene import Scene
+from rockfrac_fx.sphere import get_rule
+from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
+
+LX, LY, LZ = 1.0, 1.5, 1.0
+NAMES = ("lower", "middle", "upper")
+
+
+def main(argv: list[str]) -> int:
+    p = case_parser(__doc__, out="results/hydraulic_fractures", steps=142, nodes=(30, 44, 30))
+    checked(p, "--pressure-step", type=float, default=75e3,
+            check=lambda v: check_finite_range("pressure-step", v, low=0.0, high=1e8, low_open=True),
+            help="fluid pressure added per step [Pa], in (0, 1e8]")
+    checked(p, "--radius", type=float, default=0.15,
+            check=lambda v: check_finite_range("radius", v, low=0.0, high=0.45, low_open=True),
+            help="fracture radius [m], in (0, 0.45]")
+    checked(p, "--spacing", type=float, default=0.2,
+            check=lambda v: check_finite_range("spacing", v, low=0.0, high=0.7, low_open=True),
+            help="distance between neighbouring fractures along the well [m], in (0, 0.7]")
+    args = p.parse_args(argv)
+    hx, hy, hz = grid_spacing((LX, LY, LZ), args.nodes)
+    planes = [mid_layer(LY / 2 + k * args.spacing, hy) for k in (-1, 0, 1)]
+    if min(np.diff(planes)) < 2 * hy:
+        raise ParameterError(f"spacing = {args.spacing}: fractures less than two cell layers "
+                             f"({2 * hy:.4g} m) apart; use a larger spacing or more nodes along y")
+    if args.radius < 2 * max(hx, hz):
+        raise ParameterError(f"radius = {args.radius}: under two cells ({2 * max(hx, hz):.4g} m) across; "
+                             "use a larger radius or more nodes along x and z")
+
+    domain = box_mesh(MPI.COMM_WORLD, (LX, LY, LZ), tuple(args.nodes))
+    flaws = [disc((LX / 2, y, LZ / 2), (0, 1, 0), args.radius, axis=(1, 0, 0), pressurised=True, name=name)
+             for y, name in zip(planes, NAMES, strict=True)]
+    total = args.steps * args.pressure_step
+    epm = ElementPartition(domain, ContactParameters(), flaws=flaws, pressure=total, grow=True)
+    law = VMIB(VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken)
+    rollers = [Fixed(Face(f"{axis}{end}"), (i,)) for i, axis in enumerate("xyz") for end in ("min", "max")]
+    scene = Scene(domain, law, fixed=rollers, driven=[], solver_options=solver_options(args), epm=epm,
+                  name="hydraulic_fractures")
+
+    observables = {}
+    for name, region in zip(NAMES, slabs(domain, planes), strict=True):
+        volume = epm.opening_volume(scene.u, scene.dx, region=region)
+        observables[f"volume_{name}"] = lambda f=volume: compat.assemble_scalar(f, domain.comm)
+        observables[f"area_{name}"] = lambda r=region: region_area(epm, r)
+        observables[f"damaged_{name}"] = lambda r=region: damaged_cells(law, within=r)
+    curve = Curve(x="pressure", y="volume_middle", xlabel="fluid pressure [MPa]",
+                  ylabel="middle fracture opening volume [cm³]", x_scale=1e-6, y_scale=1e6)
+    return run_case(scene, law, args, title="three hydraulic fractures", load_scale=total,
+                    load_name="pressure", curve=curve, observables=observables,
+                    parameters={"fracture_planes_y": planes})
+
+
+def slabs(domain, planes: list[float]) -> list[fem.Function]:
+    """DG0 0/1 fields: the cells whose centroid is nearer to fracture plane i than to the others."""
+    y = compat.cell_vertex_coordinates(domain).mean(axis=1)[:, 1]
+    nearest = np.argmin(np.abs(y[:, None] - np.asarray(planes)[None, :]), axis=1)
+    regions = []
+    for i in range(len(planes)):
+        region = fem.Function(compat.dg0_space(domain), name=f"slab_{i}")
+        region.x.array[:] = nearest == i
+        regions.append(region)
+    return regions
+
+
+def region_area(epm: ElementPartition, region: fem.Function) -> float:
+    """Global crack area of the cut cells in `region`."""
+    part = epm.cells.partition
+    return float(epm.domain.comm.allreduce(float(np.sum(part.area * region.x.array[part.cells]))))
+
+
+if __name__ == "__main__":
+    run_cli(lambda: main(sys.argv[1:]))
