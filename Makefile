@@ -4,13 +4,20 @@ PYTEST  := python3 -m pytest -q -p no:cacheprovider
 NP      ?= 2
 OUT     ?= results
 
-.PHONY: env test test-serial test-mpi demo sneddon lint bench clean help
+# The paper's six examples (DESIGN.md §6): `make <case>` runs it at the paper's mesh and steps on $(NP)
+# ranks into $(OUT)/<case>; ARGS passes options, e.g. make two-horizontal-cracks ARGS="--nodes 8 14 20".
+CASES   := two-horizontal-cracks two-inclined-cracks elliptical-crack hydraulic-fractures cylinder prism-crack
+ARGS    ?=
+
+.PHONY: env test test-serial test-mpi demo sneddon lint bench clean help $(CASES)
 
 help:
 	@echo "make env      set up the DOLFINx 0.9 stack (host, apt, or a Debian 13 root filesystem)"
 	@echo "make test     run the test suite serially and on $(NP) MPI ranks"
 	@echo "make demo     run the default VMIB fracture scene on $(NP) ranks (outputs in $(OUT)/demo)"
 	@echo "make sneddon  pressurised penny crack vs Sneddon (verification, outputs in $(OUT)/sneddon_penny)"
+	@echo "make <case>  a paper example at the paper's mesh (ARGS=\"--nodes ...\" to change it); cases:"
+	@echo "             $(CASES)"
 	@echo "make bench    run the benchmarks (results in bench/results and docs/)"
 	@echo "make lint     ruff (from the host: pip install ruff)"
 
@@ -30,6 +37,15 @@ demo: env
 
 sneddon: env
 	$(FX) mpirun -n $(NP) python3 cases/sneddon_penny.py --cells 18 --out $(OUT)/sneddon_penny
+
+two-horizontal-cracks two-inclined-cracks elliptical-crack hydraulic-fractures: env
+	$(FX) mpirun -n $(NP) python3 cases/$(subst -,_,$@).py --out $(OUT)/$(subst -,_,$@) $(ARGS)
+
+cylinder: env
+	$(FX) mpirun -n $(NP) python3 cases/heterogeneous_cylinder.py --out $(OUT)/heterogeneous_cylinder $(ARGS)
+
+prism-crack: env
+	$(FX) mpirun -n $(NP) python3 cases/prism_circular_crack.py --out $(OUT)/prism_circular_crack $(ARGS)
 
 lint:
 	ruff check .

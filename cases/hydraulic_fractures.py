@@ -13,7 +13,7 @@ Expected (the paper): the outer fractures open and grow faster than the middle o
 in its neighbours confines (stress shadow); at high pressure the rock between them fails in compression.
 New cuts that touch a pressurised crack are pressurised too: the fluid follows the crack. history.csv
 records, per fracture (lower/middle/upper in y), the opening volume, the crack area and the number of
-damaged cells (bond integrity < 0.5) of the cells in its slab of the block (half-way to the neighbours).
+softening uncut cells (bond integrity < 0.9) in its slab of the block (half-way to the neighbours).
 
     make hydraulic-fractures   # bin/fx mpirun -n 2 python3 cases/hydraulic_fractures.py
 """
@@ -77,7 +77,7 @@ def main(argv: list[str]) -> int:
         volume = epm.opening_volume(scene.u, scene.dx, region=region)
         observables[f"volume_{name}"] = lambda f=volume: compat.assemble_scalar(f, domain.comm)
         observables[f"area_{name}"] = lambda r=region: region_area(epm, r)
-        observables[f"damaged_{name}"] = lambda r=region: damaged_cells(law, within=r)
+        observables[f"damaged_{name}"] = lambda r=region: damaged_cells(law, threshold=0.1, within=r, cut=epm.cells)
     curve = Curve(x="pressure", y="volume_middle", xlabel="fluid pressure [MPa]",
                   ylabel="middle fracture opening volume [cm³]", x_scale=1e-6, y_scale=1e6)
     return run_case(scene, law, args, title="three hydraulic fractures", load_scale=total,

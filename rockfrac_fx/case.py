@@ -22,6 +22,7 @@ import numpy as np
 from dolfinx import fem
 
 from rockfrac_fx.cli import add_common_arguments, checked, stepper_options
+from rockfrac_fx.epm.contact import CutCells
 from rockfrac_fx.loading import bounding_box
 from rockfrac_fx.materials.damage import Damage
 from rockfrac_fx.materials.vmib import VMIB
@@ -60,13 +61,17 @@ def damage_field(law: VMIB | Damage) -> tuple[fem.Function, np.ndarray]:
     return law.D, law.D.x.array
 
 
-def damaged_cells(law: VMIB | Damage, threshold: float = 0.5, within: fem.Function | None = None) -> int:
-    """Global number of owned cells whose damage measure exceeds `threshold` (among the cells where the
-    DG0 0/1 field `within` is 1)."""
+def damaged_cells(law: VMIB | Damage, threshold: float = 0.5, within: fem.Function | None = None,
+                  cut: CutCells | None = None) -> int:
+    """Global number of owned cells whose damage measure exceeds `threshold`, among the cells where the
+    DG0 0/1 field `within` is 1 and, given the element partition's `cut` cells, not cut (a cut cell is
+    crack: its strain carries the opening or slip and its damage no longer means anything)."""
     n = law.history.n_owned
     damaged = damage_field(law)[1][:n] > threshold
     if within is not None:
         damaged &= within.x.array[:n] > 0.5
+    if cut is not None:
+        damaged &= ~cut.mask[:n]
     local = int(np.count_nonzero(damaged))
     return int(law.history.comm.allreduce(local))
 
@@ -102,22 +107,28 @@ class Curve:
 def run_case(scene: Scene, law: VMIB | Damage, args: argparse.Namespace, *, title: str, load_scale: float,
              load_name: str = "displacement", curve: Curve = Curve(),
              observables: dict[str, Callable[[], float]] | None = None, parameters: dict | None = None,
-             extra_summary: Callable[[], dict] | None = None) -> int:
-    """Step the scene to the full load with the standard observables and outputs; the exit code."""
+             extra_summary: Callable[[dict], dict] | None = None) -> int:
+    """Step the scene to the full load with the standard observables and outputs; the exit code.
+
+    summary.json gets, besides Run's entries, the milestones `first_damage` (first step with a damaged
+    uncut cell), `first_growth` (first step cutting cells beyond the flaws) and `peak` (largest |force|),
+    each {step, load, force} or None, and `peak_force`; `extra_summary(milestones)` adds the case's own."""
     domain, epm = scene.domain, scene.epm
+    cut = epm.cells if epm is not None else None
     standard: dict[str, Callable[[], float]] = {}
     if load_name == "pressure":
         standard["pressure"] = lambda: float(epm.pressure.value)
     else:
         standard[load_name] = lambda: scene.boundary.values[0].value.item()
         standard["force"] = lambda: scene.reactions()[0]
-    standard["damaged_cells"] = lambda: damaged_cells(law)
+    standard["damaged_cells"] = lambda: damaged_cells(law, cut=cut)
+    initial_cut = 0
     if epm is not None:
         standard |= {"cut_cells": epm.cells.count, "crack_area": epm.cells.area}
+        initial_cut = epm.cells.count()
     field, _ = damage_field(law)
     log0(domain.comm, f"{scene.name}: {domain.topology.index_map(3).size_global} tets, "
-                      f"{epm.cells.count() if epm is not None else 0} cells cut by flaws, "
-                      f"{domain.comm.size} rank(s)")
+                      f"{initial_cut} cells cut by flaws, {domain.comm.size} rank(s)")
     run = Run(scene, args.out, stepper_options(args), fields=[scene.u, field],
               observables=standard | (observables or {}),
               parameters=vars(args) | material_parameters(law) | (parameters or {}),
@@ -125,14 +136,34 @@ def run_case(scene: Scene, law: VMIB | Damage, args: argparse.Namespace, *, titl
               checkpoint_every=args.checkpoint_every, restart=args.restart)
 
     def summary() -> dict:
-        peak = {}
-        if "force" in standard:
-            peak["peak_force"] = float(np.max(np.abs(run.column("force")), initial=0.0))
-        return peak | (extra_summary() if extra_summary is not None else {})
+        marks = milestones(run, load_name, initial_cut if epm is not None else None)
+        return marks | (extra_summary(marks) if extra_summary is not None else {})
 
     code = run.execute(extra_summary=summary)
     figures(run, law, title, curve)
     return code
+
+
+def milestones(run: Run, load_name: str, initial_cut: int | None) -> dict:
+    """First damage, first growth (initial_cut: cells cut by the flaws; None: no partition) and the peak
+    of the recorded steps, each {step, load, force} (None: not reached)."""
+    columns = {name: run.column(name) for name in ("step", load_name, "damaged_cells")}
+    force = np.abs(run.column("force")) if "force" in run.observables else None
+
+    def at(mask: np.ndarray) -> dict | None:
+        if not mask.any():
+            return None
+        i = int(np.argmax(mask))
+        mark = {"step": int(columns["step"][i]), load_name: float(columns[load_name][i])}
+        return mark | ({"force": float(force[i])} if force is not None else {})
+
+    marks = {"first_damage": at(columns["damaged_cells"] > 0)}
+    if initial_cut is not None:
+        marks["first_growth"] = at(run.column("cut_cells") > initial_cut)
+    if force is not None:
+        marks["peak"] = at(force == force.max()) if len(force) else None
+        marks["peak_force"] = float(force.max(initial=0.0))
+    return marks
 
 
 def figures(run: Run, law: VMIB | Damage, title: str, curve: Curve) -> None:

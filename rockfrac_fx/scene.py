@@ -62,6 +62,8 @@ class Scene:
         if self.epm is not None:
             extras.append(self.epm.residual(self.u, self.v, self.dx))
             self.epm.bind(self.eps, getattr(law_hooks, "cut_candidates", None))
+            if hasattr(law_hooks, "cut_mask"):
+                law_hooks.cut_mask = lambda: self.epm.cells.mask
         for extra in extras:
             F = F + extra
         self.residual = F

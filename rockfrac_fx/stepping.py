@@ -276,7 +276,7 @@ class LoadStepper:
             done = self.fraction - f_start
             eta = elapsed * (1.0 - self.fraction) / done if done > 0 else math.nan
             self.log(f"step {self.step:4d}  load {record.load:.5g} ({100 * target:5.1f}%)  "
-                     f"Newton {iterations:2d}  KSP {linear:4d}  cut {changes:3d}  ETA {eta:6.1f} s")
+                     f"Newton {iterations:2d}  KSP {linear:4d}  changed {changes:3d}  ETA {eta:6.1f} s")
         report.completed = self.fraction >= 1.0 - 1e-12
         report.final_fraction = self.fraction
         return report

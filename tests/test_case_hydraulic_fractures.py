@@ -37,8 +37,9 @@ def test_outer_fractures_are_mirror_images(history):
 
 def test_middle_fracture_is_shadowed_by_its_neighbours(history):
     """Stress shadow: the pressure in the outer fractures compresses the middle one from both sides, so at
-    every pressure it opens less, and the rock around it is damaged later, than the outer ones (the paper:
-    "the exterior fractures propagate faster"). Damage must appear by the last step."""
+    every pressure it opens less, and the rock at its front starts to soften later (bond integrity < 0.9,
+    uncut cells), than the outer ones (the paper: "the exterior fractures propagate faster"). Softening
+    must appear by the last step."""
     assert np.all(history["volume_middle"] > 0)
     assert np.all(history["volume_middle"] < history["volume_lower"])
     assert np.all(history["damaged_middle"] <= history["damaged_lower"])

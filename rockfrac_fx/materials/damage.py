@@ -44,6 +44,7 @@ compression; 30° for φ = 30°), its normal makes α with e3.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -239,6 +240,10 @@ class DamageHistory:
         self._d_dofs = compat.cell_dofs(law.D.function_space)[0][:, 0]
         self.mode = np.zeros(len(self._d_dofs), dtype=np.int8)   # mode of the last increase of D
         self._changes = 0
+        # set by the scene when an element partition cuts cells: bool per local cell, cut or not. A cut
+        # cell's bulk stress is scaled to a residual, so its D no longer matters and its changes do
+        # not count as post-step changes (they would force re-solves that change nothing).
+        self.cut_mask: Callable[[], np.ndarray] | None = None
 
     def _cell_strains(self) -> np.ndarray:
         self.strain.interpolate(self.expr)
@@ -280,7 +285,10 @@ class DamageHistory:
         p = self.parameters()
         mode = failure_mode(eigs, p["E"], p["nu"], p["sigma_t"], p["sigma_c"], p["phi"], p["tension_onset"])
         self.mode[raised] = mode[raised]
-        changed = np.count_nonzero((D_new - D_old)[: self.n_owned] > self.law.change_tol)
+        changed = (D_new - D_old)[: self.n_owned] > self.law.change_tol
+        if self.cut_mask is not None:
+            changed &= ~self.cut_mask()[: self.n_owned]
+        changed = np.count_nonzero(changed)
         self._changes = int(self.comm.allreduce(int(changed)))
         self.law.D.x.array[self._d_dofs] = D_new
         self.law.D.x.scatter_forward()   # ghosts take the owner's value
