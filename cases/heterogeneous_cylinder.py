@@ -42,9 +42,8 @@ import sys
 from mpi4py import MPI
 
 from meshes.gmsh_shapes import cylinder_mesh
-from rockfrac_fx.case import Curve, case_parser, run_case
+from rockfrac_fx.case import Curve, add_contact_arguments, case_parser, contact, run_case
 from rockfrac_fx.cli import checked, solver_options
-from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.heterogeneity import weibull_field
 from rockfrac_fx.loading import Displacement, Face, Fixed, Point
@@ -90,14 +89,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
     checked(p, "--seed-strength", type=int, default=2,
             check=lambda v: check_int_range("seed-strength", v, low=0),
             help="random seed of the strength field (give it another seed than --seed-E)")
-    checked(p, "--residual-bulk", type=float, default=RESIDUAL_BULK,
-            check=lambda v: check_finite_range("residual-bulk", v, low=1e-8, high=0.1),
-            help="bulk stiffness factor of a cut cell, in [1e-8, 0.1]; 1e-6 (the element partition default) "
-                 "makes the re-solves diverge once cut cells cluster (see the module docstring)")
-    checked(p, "--friction", type=float, default=None,
-            check=lambda v: check_finite_range("friction", v, low=0.0, high=10.0),
-            help="Coulomb friction coefficient of the crack faces, in [0, 10] (default: frictionless, the "
-                 "paper's K_s = 1e-8 GPa)")
+    add_contact_arguments(p, residual_bulk=RESIDUAL_BULK)
     checked(p, "--platens", default="rollers", check=lambda v: check_choice("platens", v, PLATENS),
             help="end conditions: rollers (frictionless platens, pinned base vertices) or clamped")
     checked(p, "--tension-onset", default="stress",
@@ -134,8 +126,7 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Sc
     """(scene, law, total top displacement [m], negative) of the options."""
     domain = cylinder_mesh(comm, height=H, radius=R, size=args.mesh_size)
     law = Damage(material(domain, args))
-    contact = ContactParameters(friction=args.friction, residual_bulk=args.residual_bulk)
-    epm = ElementPartition(domain, contact, grow=True)
+    epm = ElementPartition(domain, contact(args), grow=True)
     total = -args.steps * args.increment * 1e-3
     scene = Scene(domain, law, supports(args.platens), [Displacement(Face("zmax"), 2, total)],
                   solver_options=solver_options(args), epm=epm, name="heterogeneous_cylinder")

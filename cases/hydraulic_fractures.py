@@ -26,9 +26,8 @@ from mpi4py import MPI
 
 from meshes.box import box_mesh, grid_spacing, mid_layer
 from rockfrac_fx import compat
-from rockfrac_fx.case import Curve, case_parser, damaged_cells, run_case
+from rockfrac_fx.case import Curve, add_contact_arguments, case_parser, contact, damaged_cells, run_case
 from rockfrac_fx.cli import checked, solver_options
-from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.epm.flaws import disc
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import Face, Fixed
@@ -52,6 +51,7 @@ def main(argv: list[str]) -> int:
     checked(p, "--spacing", type=float, default=0.2,
             check=lambda v: check_finite_range("spacing", v, low=0.0, high=0.7, low_open=True),
             help="distance between neighbouring fractures along the well [m], in (0, 0.7]")
+    add_contact_arguments(p)
     args = p.parse_args(argv)
     hx, hy, hz = grid_spacing((LX, LY, LZ), args.nodes)
     planes = [mid_layer(LY / 2 + k * args.spacing, hy) for k in (-1, 0, 1)]
@@ -66,7 +66,7 @@ def main(argv: list[str]) -> int:
     flaws = [disc((LX / 2, y, LZ / 2), (0, 1, 0), args.radius, axis=(1, 0, 0), pressurised=True, name=name)
              for y, name in zip(planes, NAMES, strict=True)]
     total = args.steps * args.pressure_step
-    epm = ElementPartition(domain, ContactParameters(), flaws=flaws, pressure=total, grow=True)
+    epm = ElementPartition(domain, contact(args), flaws=flaws, pressure=total, grow=True)
     law = VMIB(VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken)
     rollers = [Fixed(Face(f"{axis}{end}"), (i,)) for i, axis in enumerate("xyz") for end in ("min", "max")]
     scene = Scene(domain, law, fixed=rollers, driven=[], solver_options=solver_options(args), epm=epm,
@@ -77,7 +77,7 @@ def main(argv: list[str]) -> int:
         volume = epm.opening_volume(scene.u, scene.dx, region=region)
         observables[f"volume_{name}"] = lambda f=volume: compat.assemble_scalar(f, domain.comm)
         observables[f"area_{name}"] = lambda r=region: region_area(epm, r)
-        observables[f"damaged_{name}"] = lambda r=region: damaged_cells(law, threshold=0.1, within=r, cut=epm.cells)
+        observables[f"damaged_{name}"] = lambda r=region: damaged_cells(law, 0.1, within=r, cut=epm.cells)
     curve = Curve(x="pressure", y="volume_middle", xlabel="fluid pressure [MPa]",
                   ylabel="middle fracture opening volume [cm³]", x_scale=1e-6, y_scale=1e6)
     return run_case(scene, law, args, title="three hydraulic fractures", load_scale=total,

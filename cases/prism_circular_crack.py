@@ -44,9 +44,8 @@ from mpi4py import MPI
 
 from meshes.gmsh_shapes import prism_mesh
 from rockfrac_fx import compat
-from rockfrac_fx.case import Curve, case_parser, run_case
+from rockfrac_fx.case import Curve, add_contact_arguments, case_parser, contact, run_case
 from rockfrac_fx.cli import checked, solver_options
-from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.epm.flaws import Flaw, disc, inclined_normal
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.epm.partition import cut_tetrahedra
@@ -85,13 +84,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
             check=lambda v: check_finite_range("dip", v, low=0.0, high=90.0),
             help="inclination of the flaw from the horizontal plane [degrees], in [0, 90]; its normal stays "
                  "in the x–z plane")
-    checked(p, "--residual-bulk", type=float, default=RESIDUAL_BULK,
-            check=lambda v: check_finite_range("residual-bulk", v, low=1e-8, high=0.1),
-            help="bulk stiffness factor of a cut cell, in [1e-8, 0.1]; 1e-6 (the element partition default) "
-                 "makes the re-solves diverge once cut cells cluster (see the module docstring)")
-    checked(p, "--friction", type=float, default=None,
-            check=lambda v: check_finite_range("friction", v, low=0.0, high=10.0),
-            help="Coulomb friction coefficient of the crack faces, in [0, 10] (default: frictionless)")
+    add_contact_arguments(p, residual_bulk=RESIDUAL_BULK)
     checked(p, "--tension-onset", default="strain",
             check=lambda v: check_choice("tension-onset", v, TENSION_ONSETS),
             help="tensile failure by the principal strain (paper eq. 11) or by the principal stress")
@@ -139,8 +132,7 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Sc
     domain = prism_mesh(comm, LX, LY, LZ, size=args.mesh_size, refine_radius=args.radius,
                         refine_normal=tuple(crack.normal), refine_size=args.refine_size)
     law = Damage(material(domain, args))
-    contact = ContactParameters(friction=args.friction, residual_bulk=args.residual_bulk)
-    epm = ElementPartition(domain, contact, flaws=[crack], grow=True)
+    epm = ElementPartition(domain, contact(args), flaws=[crack], grow=True)
     total = -args.steps * args.increment * 1e-3
     # rollers on both ends; one base corner pinned in x, y and a second in y: no rigid motion
     fixed = [Fixed(Face("zmin"), (2,)), Fixed(Point((0.0, 0.0, 0.0)), (0, 1)),

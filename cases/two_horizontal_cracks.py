@@ -21,9 +21,8 @@ import sys
 from mpi4py import MPI
 
 from meshes.box import box_mesh, grid_spacing, mid_layer
-from rockfrac_fx.case import case_parser, run_case
+from rockfrac_fx.case import add_contact_arguments, case_parser, contact, run_case
 from rockfrac_fx.cli import checked, solver_options
-from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.epm.flaws import rectangle
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import Displacement, Face, Fixed, Point
@@ -49,6 +48,7 @@ def main(argv: list[str]) -> int:
     checked(p, "--spacing", type=float, default=0.1,
             check=lambda v: check_finite_range("spacing", v, low=0.0, high=0.5, low_open=True),
             help="vertical distance between the crack planes [m], in (0, 0.5]")
+    add_contact_arguments(p)
     args = p.parse_args(argv)
     params = VMIBParameters()
     _, hy, hz = grid_spacing((L, L, L), args.nodes)
@@ -65,7 +65,7 @@ def main(argv: list[str]) -> int:
     domain = box_mesh(MPI.COMM_WORLD, (L, L, L), tuple(args.nodes))
     flaws = [rectangle((L / 2, L / 2 + sign * (half - args.overlap / 2), z), (0, 0, 1), (0, 1, 0), half, L,
                        name=name) for sign, z, name in zip((-1, 1), planes, ("lower", "upper"), strict=True)]
-    epm = ElementPartition(domain, ContactParameters(), flaws=flaws, grow=True)
+    epm = ElementPartition(domain, contact(args), flaws=flaws, grow=True)
     law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken)
     total = args.steps * args.increment * params.eps_t * L
     centre = (L / 2, L / 2)

@@ -22,14 +22,14 @@ import numpy as np
 from dolfinx import fem
 
 from rockfrac_fx.cli import add_common_arguments, checked, stepper_options
-from rockfrac_fx.epm.contact import CutCells
+from rockfrac_fx.epm.contact import ContactParameters, CutCells
 from rockfrac_fx.loading import bounding_box
 from rockfrac_fx.materials.damage import Damage
 from rockfrac_fx.materials.vmib import VMIB
 from rockfrac_fx.output import gather_cells, plot_curve, render_cells, render_cracks
 from rockfrac_fx.run import Run, log0
 from rockfrac_fx.scene import Scene
-from rockfrac_fx.validate import check_int_range
+from rockfrac_fx.validate import check_finite_range, check_int_range
 
 MAX_NODES = 400
 
@@ -51,6 +51,24 @@ def case_parser(doc: str, out: str, steps: int, rule: str | None = "bazant-oh-21
                 help=f"grid nodes nx ny nz (5 tets per grid cell), each in [3, {MAX_NODES}]; the default "
                      "is the paper's mesh")
     return p
+
+
+def add_contact_arguments(p: argparse.ArgumentParser, residual_bulk: float = ContactParameters.residual_bulk
+                          ) -> None:
+    """`--friction` and `--residual-bulk`: the element partition's contact knobs (read by `contact`)."""
+    checked(p, "--friction", type=float, default=None,
+            check=lambda v: check_finite_range("friction", v, low=0.0, high=10.0),
+            help="Coulomb friction coefficient of closed crack faces, in [0, 10]; without it, shear goes "
+                 "through the paper's K_s = 1e-8 GPa (nearly frictionless)")
+    checked(p, "--residual-bulk", type=float, default=residual_bulk,
+            check=lambda v: check_finite_range("residual-bulk", v, low=1e-8, high=0.1),
+            help="bulk stiffness factor of a cut cell, in [1e-8, 0.1]: small is faithful (the crack carries "
+                 "only contact), larger keeps Newton converging when many cut cells cluster")
+
+
+def contact(args: argparse.Namespace) -> ContactParameters:
+    """Table 1 contact with the options of `add_contact_arguments`."""
+    return ContactParameters(friction=args.friction, residual_bulk=args.residual_bulk)
 
 
 def damage_field(law: VMIB | Damage) -> tuple[fem.Function, np.ndarray]:

@@ -1,0 +1,109 @@
+"""Paper example 3: an embedded inclined elliptical crack in a VMIB cube under compression (3D wings).
+
+Scene: a cube of side L = 1 m of the paper's rock (Table 1: E = 30.5 GPa, ν = 0.2, ε_t = 0.105e-3,
+c = 0.15, n = 4; ε_c = 10 ε_t, our choice) meshed with 32³ nodes (148,955 tets, 5 per grid cube). An
+elliptical flaw at the centre, dipping 45° towards +x (the inclination of largest shear under axial
+load; `--angle`), semi-axis a = 0.2 m along the dip (its "upper" and "lower" tips) and b = 0.15 m along
+the strike y (its "side" tips) — the paper's text gives no dimensions (its Fig. 7): our choice. The
+crack plane is moved along its normal by less than half a cell so that it passes no mesh node, and its
+semi-axes are scaled by less than h/(4a) so that no section centroid lies on its edge. Under
+compression its faces close and slide on each other: the contact of the element partition method
+(Table 1: K_n = 1 GPa, K_s = 1e-8 GPa, h = 1 mm — frictionless sliding, as in the paper; `--friction μ`
+adds a Coulomb cap μ·t_n instead, which lowers the driving shear σ sinβ(cosβ − μ sinβ)).
+
+Loading (our choice, as in cases/two_inclined_cracks.py): the bottom face on rollers (u_z = 0), the top
+face pushed down (u_z = −d), sides free; rigid motion pinned by the nodes nearest to the centres of
+both loaded faces (x, y) and by those nearest to (L, L/2, 0) and (0, L/2, L) (y). (Unlike the two-flaw
+scene it is not point-symmetric: the shift off the nodes moves the crack off the centre.)
+
+Increment: the paper gives Δd = 0.005·ε_t·1 per step, written as 0.0524e-3 mm — ten times less than
+its own formula (0.525e-3 mm). 210 steps of the formula shorten the cube by 1.05 ε_t·L, but VMIB
+breaks bonds only in lateral tension and the first cut cells appeared at 1.3 ε_t (16³ nodes,
+docs/case_elliptical_crack.md): the paper's run would stay elastic. We keep its 210 steps and take twice
+its formula, 0.01 ε_t·L per step (`--increment`, in units of ε_t·L): 2.1 ε_t in all, past the onset.
+
+Expected (paper Fig. 8): wings from the upper and lower tips (mode II), parallel to the load; slower
+growth at the side tips, rotating towards the lateral faces (mode III).
+
+    make elliptical-crack
+    # = bin/fx mpirun -n 2 python3 cases/elliptical_crack.py --out results/elliptical_crack
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+from mpi4py import MPI
+
+from cases.cube_compression import COMPRESSION, L, centred_supports, clear_of_sections, off_node_shift
+from meshes.box import box_mesh
+from rockfrac_fx.case import add_contact_arguments, case_parser, contact, run_case
+from rockfrac_fx.cli import solver_options
+from rockfrac_fx.epm.flaws import Flaw, dip_vector, ellipse, inclined_normal
+from rockfrac_fx.epm.method import ElementPartition
+from rockfrac_fx.loading import Displacement, Face
+from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
+from rockfrac_fx.scene import Scene
+from rockfrac_fx.sphere import get_rule
+from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
+
+
+def inclined_ellipse(nodes, a: float, b: float, angle: float) -> Flaw:
+    """The elliptical flaw at the cube centre, semi-axis a down the dip (towards +x), b along y."""
+    normal, down = inclined_normal(angle, 0.0), dip_vector(angle, 0.0)
+    middle = np.full(3, L / 2)
+    h = L / (min(nodes) - 1)
+    center = middle + off_node_shift(middle, normal, nodes, h) * normal
+    reach = np.array([a * abs(down[0]), b, a * abs(down[2])])
+    if np.any(center - reach < 0.5 * h) or np.any(center + reach > L - 0.5 * h):
+        raise ParameterError(f"semi-axes a = {a}, b = {b}: the ellipse reaches within half a cell of the "
+                             "cube's faces")
+    return clear_of_sections(lambda s: ellipse(center, normal, down, s * a, s * b, name="ellipse"), nodes, h)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = case_parser(__doc__, out="results/elliptical_crack", steps=210, nodes=(32, 32, 32))
+    p.add_argument("--increment", type=float, default=0.01,
+                   help="shortening per step in units of ε_t·L (the paper's formula: 0.005, elastic "
+                        "throughout; see the module docstring); the total is "
+                        "steps × increment, in (0, 1]")
+    p.add_argument("--a", type=float, default=0.2,
+                   help="semi-axis along the dip (upper/lower tips) [m], L = 1 m")
+    p.add_argument("--b", type=float, default=0.15, help="semi-axis along the strike y (side tips) [m]")
+    p.add_argument("--angle", type=float, default=45.0, help="inclination from horizontal [deg], in [10, 80]")
+    add_contact_arguments(p)
+    return p
+
+
+def check(args: argparse.Namespace) -> None:
+    check_finite_range("increment", args.increment, low=0.0, high=1.0, low_open=True)
+    check_finite_range("a", args.a, low=0.0, high=0.45 * L, low_open=True)
+    check_finite_range("b", args.b, low=0.0, high=0.45 * L, low_open=True)
+    check_finite_range("angle", args.angle, low=10.0, high=80.0)
+
+
+def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Scene, VMIB, float]:
+    """(scene, law, total shortening) of the checked options."""
+    check(args)
+    params = VMIBParameters()
+    flaw = inclined_ellipse(args.nodes, args.a, args.b, args.angle)
+    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken)
+    domain = box_mesh(comm, (L, L, L), tuple(args.nodes))
+    epm = ElementPartition(domain, contact(args), flaws=[flaw], grow=True)
+    total = args.steps * args.increment * params.eps_t * L
+    scene = Scene(domain, law, fixed=centred_supports(), driven=[Displacement(Face("zmax"), 2, -total)],
+                  solver_options=solver_options(args), epm=epm, name="elliptical_crack")
+    return scene, law, total
+
+
+def main(argv: list[str]) -> int:
+    args = parser().parse_args(argv)
+    scene, law, total = build(args)
+    return run_case(scene, law, args, title="inclined elliptical crack, uniaxial compression",
+                    load_scale=-total, curve=COMPRESSION)
+
+
+if __name__ == "__main__":
+    run_cli(lambda: main(sys.argv[1:]))
