@@ -11,7 +11,12 @@ Scene and mesh are then invariant under the half-turn about the vertical axis th
 nx + ny is even (the paper's 30 + 44 is), which maps one outer fracture onto the other.
 Expected (the paper): the outer fractures open and grow faster than the middle one, which the pressure
 in its neighbours confines (stress shadow); at high pressure the rock between them fails in compression.
-New cuts that touch a pressurised crack are pressurised too: the fluid follows the crack. history.csv
+New cuts that touch a pressurised crack are pressurised too: the fluid follows the crack.
+Limitation: under pressure control a pressurised crack grows unstably once its tips soften through
+(breakdown): on 8 × 12 × 8 nodes (radius and spacing 0.3 m) the first cuts come at 8 MPa and the
+stepper finds no equilibrium after them, not with 150 Newton iterations nor with --residual-bulk 1e-2,
+so the run stops there (exit 3, the last converged state kept). Injection (fluid volume) control is
+the physical remedy; it is not implemented yet. history.csv
 records, per fracture (lower/middle/upper in y), the opening volume, the crack area and the number of
 softening uncut cells (bond integrity < 0.9) in its slab of the block (half-way to the neighbours).
 
