@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from rockfrac_fx.solver import LINEAR_SOLVERS, SolverOptions
+from rockfrac_fx.solver import LINE_SEARCHES, LINEAR_SOLVERS, SolverOptions
 from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.stepping import StepperOptions
 from rockfrac_fx.validate import (
@@ -102,6 +102,11 @@ def add_common_arguments(p: argparse.ArgumentParser, out: str, rule: str | None 
             check=lambda v: check_choice("linear-solver", v, LINEAR_SOLVERS),
             help=f"one of {', '.join(LINEAR_SOLVERS)} (lu: robust, small meshes; gmres: large meshes, "
                  "indefinite tangents; cg: pre-peak only)")
+    checked(p, "--line-search", default="bt",
+            check=lambda v: check_choice("line-search", v, LINE_SEARCHES),
+            help=f"Newton line search, one of {', '.join(LINE_SEARCHES)} (bt: backtracking on the residual "
+                 "norm; cp: critical point of the residual along the step, can leave a stalled backtracking "
+                 "at softening states; basic: full steps)")
     checked(p, "--rtol", type=float, default=1e-9,
             check=lambda v: check_finite_range("rtol", v, low=1e-14, high=1e-2),
             help="Newton relative residual tolerance, in [1e-14, 1e-2]")
@@ -122,7 +127,9 @@ def solver_options(args: argparse.Namespace) -> SolverOptions:
     check_int_range("max-newton", args.max_newton, low=1, high=1000)
     if getattr(args, "rule", None) is not None:
         check_rule(args.rule)
-    return SolverOptions(linear_solver=args.linear_solver, rtol=args.rtol, max_iterations=args.max_newton)
+    check_choice("line-search", args.line_search, LINE_SEARCHES)
+    return SolverOptions(linear_solver=args.linear_solver, rtol=args.rtol, max_iterations=args.max_newton,
+                         line_search=args.line_search)
 
 
 def stepper_options(args: argparse.Namespace) -> StepperOptions:

@@ -22,6 +22,7 @@ from rockfrac_fx import compat
 from rockfrac_fx.validate import check_choice
 
 LINEAR_SOLVERS = ("lu", "cg", "gmres")
+LINE_SEARCHES = ("bt", "cp", "l2", "basic")
 _prefix_counter = itertools.count()
 
 
@@ -86,6 +87,7 @@ class NewtonSolver:
         self.bcs = bcs
         self.options = options or SolverOptions()
         check_choice("linear_solver", self.options.linear_solver, LINEAR_SOLVERS)
+        check_choice("line_search", self.options.line_search, LINE_SEARCHES)
         if J is None:
             J = ufl.derivative(F, u, ufl.TrialFunction(u.function_space))
         self.L = compat.form(F)

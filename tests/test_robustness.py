@@ -81,6 +81,7 @@ BAD_INPUTS = {
     "sneddon-rtol-nan": (SNEDDON, ["--rtol", "nan"], ["rtol = nan", "[1e-14, 0.01]"]),
     "sneddon-linear-solver": (SNEDDON, ["--linear-solver", "superlu"],
                               ["linear-solver = 'superlu'", "lu, cg"]),
+    "sneddon-line-search": (SNEDDON, ["--line-search", "trust"], ["line-search = 'trust'", "bt, cp"]),
     "sneddon-out-is-a-file": (SNEDDON, ["--out", "{file}"], ["out = ", "not a directory"]),
     "demo-nodes-two": (DEMO, ["--nodes", "2", "9", "17"], ["nodes (x) = 2", "[3, 400]"]),
     "demo-nodes-missing": (DEMO, ["--nodes", "9", "9"], ["argument --nodes", "3 arguments"]),
