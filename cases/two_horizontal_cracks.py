@@ -21,7 +21,7 @@ import sys
 from mpi4py import MPI
 
 from meshes.box import box_mesh, grid_spacing, mid_layer
-from rockfrac_fx.case import add_contact_arguments, case_parser, contact, run_case
+from rockfrac_fx.case import add_contact_arguments, add_vmib_cut_argument, case_parser, contact, run_case
 from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.epm.flaws import rectangle
 from rockfrac_fx.epm.method import ElementPartition
@@ -49,6 +49,7 @@ def main(argv: list[str]) -> int:
             check=lambda v: check_finite_range("spacing", v, low=0.0, high=0.5, low_open=True),
             help="vertical distance between the crack planes [m], in (0, 0.5]")
     add_contact_arguments(p)
+    add_vmib_cut_argument(p)
     args = p.parse_args(argv)
     params = VMIBParameters()
     _, hy, hz = grid_spacing((L, L, L), args.nodes)
@@ -66,7 +67,8 @@ def main(argv: list[str]) -> int:
     flaws = [rectangle((L / 2, L / 2 + sign * (half - args.overlap / 2), z), (0, 0, 1), (0, 1, 0), half, L,
                        name=name) for sign, z, name in zip((-1, 1), planes, ("lower", "upper"), strict=True)]
     epm = ElementPartition(domain, contact(args), flaws=flaws, grow=True)
-    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken)
+    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken,
+               cut_integrity=args.cut_integrity)
     total = args.steps * args.increment * params.eps_t * L
     centre = (L / 2, L / 2)
     scene = Scene(domain, law,

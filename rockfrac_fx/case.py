@@ -48,8 +48,8 @@ def case_parser(doc: str, out: str, steps: int, rule: str | None = "bazant-oh-21
     add_common_arguments(p, out=out, rule=rule, steps=steps)
     if nodes is not None:
         checked(p, "--nodes", type=int, nargs=3, default=list(nodes), check=check_nodes,
-                help=f"grid nodes nx ny nz (5 tets per grid cell), each in [3, {MAX_NODES}]; the default "
-                     "is the paper's mesh")
+                help=f"grid nodes nx ny nz (5 tets per grid cell), each in [3, {MAX_NODES}]; the paper's "
+                     "cases default to the paper's mesh")
     return p
 
 
@@ -64,6 +64,16 @@ def add_contact_arguments(p: argparse.ArgumentParser, residual_bulk: float = Con
             check=lambda v: check_finite_range("residual-bulk", v, low=1e-8, high=0.1),
             help="bulk stiffness factor of a cut cell, in [1e-8, 0.1]: small is faithful (the crack carries "
                  "only contact), larger keeps Newton converging when many cut cells cluster")
+
+
+def add_vmib_cut_argument(p: argparse.ArgumentParser) -> None:
+    """`--cut-integrity`: when a VMIB cell becomes crack (rockfrac_fx.materials.vmib.VMIB)."""
+    checked(p, "--cut-integrity", type=float, default=0.01,
+            check=lambda v: check_finite_range("cut-integrity", v, low=0.0, high=1.0, low_open=True,
+                                               high_open=True),
+            help="cut a VMIB cell once its worst bond's integrity falls to this, in (0, 1): 0.01 fully "
+                 "softened; 0.78 = exp(-1/n) at the bond's peak (the crack takes over before the cell "
+                 "softens: robust where softening cells stall Newton)")
 
 
 def contact(args: argparse.Namespace) -> ContactParameters:

@@ -187,3 +187,31 @@ def test_bound_on_new_broken_cells_cuts_back_and_reports_unstable(comm):
     flagged = [r for r in report.records if r.unstable]
     assert len(flagged) == 1 and "newly past the bond peak" in flagged[0].note
     assert flagged[0].cutbacks == 3 and flagged[0].increment == pytest.approx(0.1 / 8)
+
+
+@pytest.mark.parametrize("cut_integrity", [0.01, float(np.exp(-1 / vmib.VMIBParameters().n))])
+def test_cut_candidates_follow_the_cut_integrity(comm, cut_integrity):
+    """The EPM cuts exactly the cells whose worst bond's integrity exp(−c κⁿ) has fallen to the law's
+    cut_integrity: κ_cut = (−ln f_cut / c)^(1/n), set here 1e-9 below and above it in alternate cells.
+    At f_cut = exp(−1/n) κ_cut is the single bond's force peak (c n)^(−1/n) (closed form, 1e-12)."""
+    params = vmib.VMIBParameters()
+    law = vmib.VMIB(params, get_rule("lebedev-14"), cut_integrity=cut_integrity)
+    scene = Scene(box_mesh(comm, (1.0, 1.0, 1.0), (3, 3, 3)), law, [Fixed(Face("zmin"), (0, 1, 2))], [])
+    kappa_cut = (-np.log(cut_integrity) / params.c) ** (1 / params.n)
+    if cut_integrity > 0.5:
+        assert kappa_cut == pytest.approx(vmib.peak_stretch(params.c, params.n), rel=1e-12)
+    n = law.history.n_owned
+    keys = compat.original_cell_index(scene.domain)
+    above = keys % 2 == 1
+    kappa = law.kappa_max.x.array.reshape(-1, law.rule.num_directions)
+    kappa[:, 3] = np.where(above, kappa_cut * (1 + 1e-9), kappa_cut * (1 - 1e-9))
+    cells, normals = law.history.cut_candidates()
+    assert normals is None
+    np.testing.assert_array_equal(cells, np.flatnonzero(above[:n]))
+    assert comm.allreduce(len(cells)) > 0
+
+
+@pytest.mark.parametrize("value", [0.0, 1.0, float("nan")])
+def test_cut_integrity_outside_the_open_unit_interval_is_refused(value):
+    with pytest.raises(ParameterError, match="cut_integrity"):
+        vmib.VMIB(vmib.VMIBParameters(), get_rule("lebedev-14"), cut_integrity=value)

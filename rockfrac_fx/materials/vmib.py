@@ -141,14 +141,19 @@ class VMIB:
     crack localises (None: uniform).
     pre_broken: cells whose centroid satisfies pre_broken(x) start with every bond broken (f = f_min):
     a notch or sawn slot in the VMIB sense. Needs irreversible=True.
+    cut_integrity: with an element partition, a cell is cut once its worst bond's integrity f falls to
+    this value: 0.01 (default) a fully softened bond; exp(−1/n) ≈ 0.78 the bond's peak, so the crack
+    takes over before the cell softens (more robust where softening cells make Newton stall).
     """
 
     name = "vmib"
 
     def __init__(self, params: VMIBParameters, rule: SphereRule, irreversible: bool = True,
                  max_new_broken: int | None = None, weak_zone=None, weak_factor: float = 0.9,
-                 pre_broken=None):
+                 pre_broken=None, cut_integrity: float = 0.01):
         params.check()
+        check_finite_range("cut_integrity", cut_integrity, low=0.0, high=1.0, low_open=True, high_open=True)
+        self.cut_integrity = cut_integrity
         if pre_broken is not None and not irreversible:
             raise ParameterError("pre_broken needs irreversible = True (broken bonds are bond history)")
         self.pre_broken = pre_broken
@@ -262,11 +267,11 @@ class BondHistory:
         self.update_integrity()
         return len(chosen)
 
-    def cut_candidates(self, f_cut: float = 0.01) -> tuple[np.ndarray, None]:
-        """Owned cells whose worst bond is fully softened (f ≤ f_cut), for the EPM to cut (normals:
-        None, i.e. along the most tensile principal strain)."""
+    def cut_candidates(self) -> tuple[np.ndarray, None]:
+        """Owned cells whose worst bond has softened to the law's cut_integrity (f ≤ f_cut), for the
+        EPM to cut (normals: None, i.e. along the most tensile principal strain)."""
         c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
-        kappa_cut = (-np.log(f_cut) / c) ** (1 / n)
+        kappa_cut = (-np.log(self.law.cut_integrity) / c) ** (1 / n)
         kmax = self.law.kappa_max.x.array.reshape(-1, self.m)[: self.n_owned]
         return np.flatnonzero(kmax.max(axis=1) >= kappa_cut), None
 
