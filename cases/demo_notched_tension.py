@@ -15,7 +15,7 @@ import sys
 from mpi4py import MPI
 
 from meshes.box import box_mesh
-from rockfrac_fx.case import case_parser, run_case
+from rockfrac_fx.case import add_vmib_cut_argument, case_parser, run_case
 from rockfrac_fx.cli import solver_options
 from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.epm.flaws import rectangle
@@ -33,6 +33,7 @@ def main(argv: list[str]) -> int:
     p = case_parser(__doc__, out="results/demo", steps=40, nodes=(7, 7, 13))
     p.add_argument("--notch-depth", type=float, default=0.03, help="notch depth from the x = 0 face [m]")
     p.add_argument("--max-strain", type=float, default=3.0, help="final mean strain in units of ε_t")
+    add_vmib_cut_argument(p)
     args = p.parse_args(argv)
     check_finite_range("notch-depth", args.notch_depth, low=0.0, high=0.9 * LX, low_open=True)
     check_finite_range("max-strain", args.max_strain, low=0.0, high=50.0, low_open=True)
@@ -45,7 +46,8 @@ def main(argv: list[str]) -> int:
     notch = rectangle((depth / 2, LY / 2, LZ / 2 + 0.5 * hz * (args.nodes[2] % 2)), (0, 0, 1), (1, 0, 0),
                       depth / 2, 0.6 * LY, name="notch")
     epm = ElementPartition(domain, ContactParameters(), flaws=[notch], grow=True)
-    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken)
+    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken,
+               cut_integrity=args.cut_integrity)
     total = args.max_strain * params.eps_t * LZ
     scene = Scene(domain, law,
                   fixed=[Fixed(Face("zmin"), (2,)), Fixed(Face("xmin"), (0,)), Fixed(Face("ymin"), (1,))],

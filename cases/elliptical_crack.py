@@ -39,7 +39,7 @@ from mpi4py import MPI
 
 from cases.cube_compression import COMPRESSION, L, centred_supports, clear_of_sections, off_node_shift
 from meshes.box import box_mesh
-from rockfrac_fx.case import add_contact_arguments, case_parser, contact, run_case
+from rockfrac_fx.case import add_contact_arguments, add_vmib_cut_argument, case_parser, contact, run_case
 from rockfrac_fx.cli import solver_options
 from rockfrac_fx.epm.flaws import Flaw, dip_vector, ellipse, inclined_normal
 from rockfrac_fx.epm.method import ElementPartition
@@ -74,6 +74,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--b", type=float, default=0.15, help="semi-axis along the strike y (side tips) [m]")
     p.add_argument("--angle", type=float, default=45.0, help="inclination from horizontal [deg], in [10, 80]")
     add_contact_arguments(p)
+    add_vmib_cut_argument(p)
     return p
 
 
@@ -89,7 +90,8 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Sc
     check(args)
     params = VMIBParameters()
     flaw = inclined_ellipse(args.nodes, args.a, args.b, args.angle)
-    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken)
+    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken,
+               cut_integrity=args.cut_integrity)
     domain = box_mesh(comm, (L, L, L), tuple(args.nodes))
     epm = ElementPartition(domain, contact(args), flaws=[flaw], grow=True)
     total = args.steps * args.increment * params.eps_t * L

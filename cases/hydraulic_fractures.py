@@ -31,7 +31,15 @@ from mpi4py import MPI
 
 from meshes.box import box_mesh, grid_spacing, mid_layer
 from rockfrac_fx import compat
-from rockfrac_fx.case import Curve, add_contact_arguments, case_parser, contact, damaged_cells, run_case
+from rockfrac_fx.case import (
+    Curve,
+    add_contact_arguments,
+    add_vmib_cut_argument,
+    case_parser,
+    contact,
+    damaged_cells,
+    run_case,
+)
 from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.epm.flaws import disc
 from rockfrac_fx.epm.method import ElementPartition
@@ -57,6 +65,7 @@ def main(argv: list[str]) -> int:
             check=lambda v: check_finite_range("spacing", v, low=0.0, high=0.7, low_open=True),
             help="distance between neighbouring fractures along the well [m], in (0, 0.7]")
     add_contact_arguments(p)
+    add_vmib_cut_argument(p)
     args = p.parse_args(argv)
     hx, hy, hz = grid_spacing((LX, LY, LZ), args.nodes)
     planes = [mid_layer(LY / 2 + k * args.spacing, hy) for k in (-1, 0, 1)]
@@ -72,7 +81,8 @@ def main(argv: list[str]) -> int:
              for y, name in zip(planes, NAMES, strict=True)]
     total = args.steps * args.pressure_step
     epm = ElementPartition(domain, contact(args), flaws=flaws, pressure=total, grow=True)
-    law = VMIB(VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken)
+    law = VMIB(VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
+               cut_integrity=args.cut_integrity)
     rollers = [Fixed(Face(f"{axis}{end}"), (i,)) for i, axis in enumerate("xyz") for end in ("min", "max")]
     scene = Scene(domain, law, fixed=rollers, driven=[], solver_options=solver_options(args), epm=epm,
                   name="hydraulic_fractures")

@@ -44,7 +44,7 @@ from mpi4py import MPI
 
 from cases.cube_compression import COMPRESSION, L, centred_supports, clear_of_sections, off_node_shift
 from meshes.box import box_mesh
-from rockfrac_fx.case import add_contact_arguments, case_parser, contact, run_case
+from rockfrac_fx.case import add_contact_arguments, add_vmib_cut_argument, case_parser, contact, run_case
 from rockfrac_fx.cli import solver_options
 from rockfrac_fx.epm.flaws import Flaw, dip_vector, inclined_normal, rectangle
 from rockfrac_fx.epm.method import ElementPartition
@@ -93,6 +93,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--bridge", type=float, nargs=2, default=[0.0, 0.2], metavar=("DX", "DZ"),
                    help="from the lower flaw's inner tip to the upper flaw's inner tip [m]")
     add_contact_arguments(p)
+    add_vmib_cut_argument(p)
     return p
 
 
@@ -109,7 +110,8 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Sc
     check(args)
     params = VMIBParameters()
     flaws = inclined_flaws(args.nodes, args.flaw_length, args.angle, tuple(args.bridge))
-    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken)
+    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken,
+               cut_integrity=args.cut_integrity)
     domain = box_mesh(comm, (L, L, L), tuple(args.nodes))
     epm = ElementPartition(domain, contact(args), flaws=flaws, grow=True)
     total = args.steps * args.increment * params.eps_t * L
