@@ -55,7 +55,8 @@ def clear_of_sections(make: Callable[[float], Flaw], nodes, h: float) -> Flaw:
 
 
 def centred_supports() -> list[Fixed]:
-    """Bottom on rollers; lateral pins invariant under the 180° rotation about the y axis (see above)."""
+    """Bottom on rollers; lateral pins invariant under the 180° rotation about the y axis.
+    A pin holds every node tied for nearest (a 2 × 2 patch at a face centre for even node counts)."""
     return [Fixed(Face("zmin"), (2,)),
             Fixed(Point((L / 2, L / 2, 0.0)), (0, 1)), Fixed(Point((L / 2, L / 2, L)), (0, 1)),
             Fixed(Point((L, L / 2, 0.0)), (1,)), Fixed(Point((0.0, L / 2, L)), (1,))]

@@ -30,7 +30,8 @@ Choices where the paper is silent (all options):
   of the peak). Before the rupture only a few isolated cells are cut, so the choice does not move the
   peak.
 
-    make cylinder   # bin/fx mpirun -n 2 python3 cases/heterogeneous_cylinder.py --out results/cylinder
+    make cylinder
+    # = bin/fx mpirun -n 2 python3 cases/heterogeneous_cylinder.py --out results/heterogeneous_cylinder
 """
 
 from __future__ import annotations
@@ -99,7 +100,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = case_parser(__doc__, out="results/cylinder", steps=DEFAULT_STEPS, rule=None, nodes=None)
+    p = case_parser(__doc__, out="results/heterogeneous_cylinder", steps=DEFAULT_STEPS, rule=None, nodes=None)
     add_options(p)
     return p
 
@@ -125,7 +126,7 @@ def supports(platens: str) -> list[Fixed]:
 def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Scene, Damage, float]:
     """(scene, law, total top displacement [m], negative) of the options."""
     domain = cylinder_mesh(comm, height=H, radius=R, size=args.mesh_size)
-    law = Damage(material(domain, args))
+    law = Damage(material(domain, args), max_new_damaged=args.max_new_broken)
     epm = ElementPartition(domain, contact(args), grow=True)
     total = -args.steps * args.increment * 1e-3
     scene = Scene(domain, law, supports(args.platens), [Displacement(Face("zmax"), 2, total)],

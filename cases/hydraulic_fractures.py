@@ -4,7 +4,7 @@ Scene (paper, Figs. 11–12; Table 1 rock and contact): a block meshed by 30 × 
 grid cell (180,815 tets), the well along y. Three fractures normal to the well are pressurised by the
 fluid pumped into them, Δp = 75 kPa per step for 142 steps (10.65 MPa). The well itself is small and
 neglected. The paper's text gives neither the dimensions nor the fracture sizes; ours:
-- the block is 1 × 1.5 × 1 m (cells ≈ 3.4 mm cubes at the paper's nodes), the well axis x = z = 0.5 m;
+- the block is 1 × 1.5 × 1 m (cells ≈ 34 mm cubes at the paper's nodes), the well axis x = z = 0.5 m;
 - the fractures are discs of radius 0.15 m centred on the well at y = 0.75 m and 0.75 ± 0.2 m;
 - the block is a piece of a larger rock mass: every face is on rollers (no normal displacement).
 Scene and mesh are then invariant under the half-turn about the vertical axis through the centre when
@@ -87,7 +87,8 @@ def main(argv: list[str]) -> int:
     scene = Scene(domain, law, fixed=rollers, driven=[], solver_options=solver_options(args), epm=epm,
                   name="hydraulic_fractures")
 
-    observables = {}
+    total_volume = epm.opening_volume(scene.u, scene.dx)
+    observables = {"volume_total": lambda: compat.assemble_scalar(total_volume, domain.comm)}
     for name, region in zip(NAMES, slabs(domain, planes), strict=True):
         volume = epm.opening_volume(scene.u, scene.dx, region=region)
         observables[f"volume_{name}"] = lambda f=volume: compat.assemble_scalar(f, domain.comm)
@@ -101,9 +102,13 @@ def main(argv: list[str]) -> int:
 
 
 def slabs(domain, planes: list[float]) -> list[fem.Function]:
-    """DG0 0/1 fields: the cells whose centroid is nearer to fracture plane i than to the others."""
+    """DG0 0/1 fields: the cells whose centroid is nearer to fracture plane i than to the others. Whole
+    layers of centroids lie half-way between two planes: they go to the plane nearer the block's middle,
+    so the slabs keep the scene's mirror symmetry."""
     y = compat.cell_vertex_coordinates(domain).mean(axis=1)[:, 1]
-    nearest = np.argmin(np.abs(y[:, None] - np.asarray(planes)[None, :]), axis=1)
+    planes = np.asarray(planes)
+    distance = np.round(np.abs(y[:, None] - planes[None, :]), 12)          # exact ties stay ties
+    nearest = np.argmin(distance + 1e-9 * np.abs(planes - LY / 2)[None, :], axis=1)
     regions = []
     for i in range(len(planes)):
         region = fem.Function(compat.dg0_space(domain), name=f"slab_{i}")

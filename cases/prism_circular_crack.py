@@ -29,7 +29,8 @@ Numerical choice: a cut cell keeps `--residual-bulk` = 1e-3 of its bulk stiffnes
 partition default 1e-6 makes the re-solves diverge, DIVERGED_MAX_IT, as soon as new cut cells cluster
 at the rim). The residual stiffens the flaw's slip by about residual·a/h ≤ 1 % (a = 20 mm, h = 2 mm).
 
-    make prism-crack   # bin/fx mpirun -n 2 python3 cases/prism_circular_crack.py --out results/prism-crack
+    make prism-crack
+    # = bin/fx mpirun -n 2 python3 cases/prism_circular_crack.py --out results/prism_circular_crack
 """
 
 from __future__ import annotations
@@ -101,7 +102,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = case_parser(__doc__, out="results/prism-crack", steps=DEFAULT_STEPS, rule=None, nodes=None)
+    p = case_parser(__doc__, out="results/prism_circular_crack", steps=DEFAULT_STEPS, rule=None, nodes=None)
     add_options(p)
     return p
 
@@ -131,7 +132,7 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Sc
     crack = flaw(args)
     domain = prism_mesh(comm, LX, LY, LZ, size=args.mesh_size, refine_radius=args.radius,
                         refine_normal=tuple(crack.normal), refine_size=args.refine_size)
-    law = Damage(material(domain, args))
+    law = Damage(material(domain, args), max_new_damaged=args.max_new_broken)
     epm = ElementPartition(domain, contact(args), flaws=[crack], grow=True)
     total = -args.steps * args.increment * 1e-3
     # rollers on both ends; one base corner pinned in x, y and a second in y: no rigid motion

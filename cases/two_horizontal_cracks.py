@@ -7,9 +7,10 @@ The paper's text gives neither the dimensions nor the flaw geometry; ours (its "
 - the cube is 1 m; the cracks are sawed through the whole thickness (x) and are horizontal (normal z),
   0.3 m long in y, centred at (y, z) = (0.4, 0.45) and (0.6, 0.55): their inner tips overlap by 0.1 m, so
   the growing cracks feel each other, deviate toward each other and coalesce;
-- the bottom face is held in z, the top face moves up; the centres of both faces are held in x and y
-  (rigid-body motion only). The scene is then symmetric under the half-turn about the x axis through
-  the centre, and so is the mesh when ny + nz is even (the paper's 24 + 34 is).
+- the bottom face is held in z, the top face moves up; the nodes nearest to the centres of both faces
+  are held in x and y against rigid motion (with even node counts a 2 × 2 patch of nodes, which also
+  holds their lateral contraction locally). The scene is then symmetric under the half-turn about the
+  x axis through the centre, and so is the mesh when ny + nz is even (the paper's 24 + 34 is).
 Cracks grow from the four tips (mode I: cut normals along z, the most tensile principal strain of each
 fully softened cell); the flaw planes are put half a cell off the grid's node planes.
 

@@ -16,7 +16,8 @@ Coulomb cap μ·t_n instead).
 Loading (the paper's Fig. 4 is not in its text; our choice): the bottom face on rollers (u_z = 0),
 the top face pushed down (u_z = −d) by displacement control, sides free. Rigid motion is pinned by
 the nodes nearest to the centres of both loaded faces (held in x and y: the platens keep the specimen
-centred) and by the nodes nearest to (L, L/2, 0) and (0, L/2, L) (held in y: no spin about z). The
+centred) and by the nodes nearest to (L, L/2, 0) and (0, L/2, L) (held in y: no spin about z); with
+even node counts "nearest" is a tied patch of nodes, which also holds their Poisson expansion locally. The
 whole scene — mesh, flaws, supports — is invariant under the 180° rotation about the y axis through
 the cube centre, so the crack pattern is too.
 

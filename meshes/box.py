@@ -58,8 +58,8 @@ def grid_spacing(lengths: Sequence[float], nodes: Sequence[int]) -> tuple[float,
 
 
 def mid_layer(coordinate: float, spacing: float) -> float:
-    """The node plane nearest to `coordinate` moved to the middle of its cell layer (origin 0): where a
-    flaw plane cuts the cells of one layer cleanly instead of touching nodes. Symmetric: for a box of
+    """The mid-layer plane (half-way between two node planes, origin 0) nearest to `coordinate`: where
+    a flaw plane cuts the cells of one layer cleanly instead of touching nodes. Symmetric: for a box of
     length (n−1)·spacing, mid_layer(L − x) = L − mid_layer(x) (but at exact ties)."""
     return (round(coordinate / spacing - 0.5) + 0.5) * spacing
 

@@ -15,12 +15,14 @@ three PNG figures: the load curve, the damaged cells and the crack surface.
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from dolfinx import fem
 
+from rockfrac_fx import compat
 from rockfrac_fx.cli import add_common_arguments, checked, stepper_options
 from rockfrac_fx.epm.contact import ContactParameters, CutCells
 from rockfrac_fx.loading import bounding_box
@@ -72,8 +74,8 @@ def add_vmib_cut_argument(p: argparse.ArgumentParser) -> None:
             check=lambda v: check_finite_range("cut-integrity", v, low=0.0, high=1.0, low_open=True,
                                                high_open=True),
             help="cut a VMIB cell once its worst bond's integrity falls to this, in (0, 1): 0.01 fully "
-                 "softened; 0.78 = exp(-1/n) at the bond's peak (the crack takes over before the cell "
-                 "softens: robust where softening cells stall Newton)")
+                 "softened; exp(-1/n) (0.7788 for n = 4) at the bond's peak: the crack takes over before "
+                 "the cell softens, robust where softening cells stall Newton")
 
 
 def contact(args: argparse.Namespace) -> ContactParameters:
@@ -106,16 +108,20 @@ def damaged_cells(law: VMIB | Damage, threshold: float = 0.5, within: fem.Functi
 
 def material_parameters(law: VMIB | Damage) -> dict:
     """The law's parameters as numbers for summary.json; a heterogeneous one (a Weibull field) as its
-    mean over the mesh's cells."""
+    mean over the mesh's cells, summed exactly in original cell order: the same on any number of ranks
+    (a restart compares these numbers)."""
     if isinstance(law, VMIB):
         names = ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")
         return {name: float(getattr(law.params, name)) for name in names} | {"rule": law.rule.name}
     values: dict = {"tension_onset": law.params.tension_onset, "D_max": law.params.D_max}
     comm, n = law.history.comm, law.history.n_owned
+    keys = compat.original_cell_index(law.D.function_space.mesh)[:n]
     for name, c in law.const.items():
         if isinstance(c, fem.Function):
-            total, count = comm.allreduce(np.array([c.x.array[:n].sum(), n]))   # DG0: dof = cell
-            values[f"{name}_mean"] = float(total / count)
+            parts = comm.allgather((keys, c.x.array[:n]))                       # DG0: dof = cell
+            order = np.argsort(np.concatenate([p[0] for p in parts]))
+            cells = np.concatenate([p[1] for p in parts])[order]
+            values[f"{name}_mean"] = math.fsum(cells) / len(cells)
         else:
             values[name] = float(c.value)
     return values
@@ -138,8 +144,9 @@ def run_case(scene: Scene, law: VMIB | Damage, args: argparse.Namespace, *, titl
              extra_summary: Callable[[dict], dict] | None = None) -> int:
     """Step the scene to the full load with the standard observables and outputs; the exit code.
 
-    summary.json gets, besides Run's entries, the milestones `first_damage` (first step with a damaged
-    uncut cell), `first_growth` (first step cutting cells beyond the flaws) and `peak` (largest |force|),
+    summary.json gets, besides Run's entries, the milestones `first_damage` (first step with an uncut
+    cell of damage measure > 0.5, the `damaged_cells` column), `first_growth` (first step cutting cells
+    beyond the flaws) and `peak` (largest |force|),
     each {step, load, force} or None, and `peak_force`; `extra_summary(milestones)` adds the case's own."""
     domain, epm = scene.domain, scene.epm
     cut = epm.cells if epm is not None else None

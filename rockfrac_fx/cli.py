@@ -106,7 +106,7 @@ def add_common_arguments(p: argparse.ArgumentParser, out: str, rule: str | None 
             check=lambda v: check_choice("line-search", v, LINE_SEARCHES),
             help=f"Newton line search, one of {', '.join(LINE_SEARCHES)} (bt: backtracking on the residual "
                  "norm; cp: critical point of the residual along the step, can leave a stalled backtracking "
-                 "at softening states; basic: full steps)")
+                 "at softening states; l2: minimises the residual norm along the step; basic: full steps)")
     checked(p, "--rtol", type=float, default=1e-9,
             check=lambda v: check_finite_range("rtol", v, low=1e-14, high=1e-2),
             help="Newton relative residual tolerance, in [1e-14, 1e-2]")

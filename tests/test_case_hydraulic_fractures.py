@@ -47,9 +47,12 @@ def test_middle_fracture_is_shadowed_by_its_neighbours(history):
 
 
 def test_slabs_partition_the_crack(history):
-    """Every cell lies in exactly one fracture's slab: the three areas add up to the crack area."""
-    total = history["area_lower"] + history["area_middle"] + history["area_upper"]
-    np.testing.assert_allclose(total, history["crack_area"], rtol=1e-12)
+    """The slabs partition the block, so the per-fracture opening volumes (opening_volume restricted to a
+    region) add up to the whole crack's, and the areas to the crack area (1e-12: summation order)."""
+    volumes = history["volume_lower"] + history["volume_middle"] + history["volume_upper"]
+    np.testing.assert_allclose(volumes, history["volume_total"], rtol=1e-12)
+    areas = history["area_lower"] + history["area_middle"] + history["area_upper"]
+    np.testing.assert_allclose(areas, history["crack_area"], rtol=1e-12)
 
 
 @pytest.mark.parametrize("option, value, named", [("--spacing", "0.1", "spacing"),

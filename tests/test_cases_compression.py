@@ -134,12 +134,13 @@ def test_wings_start_at_the_tips_along_the_load_symmetrically(comm):
     # one step to 1.2 ε_t, then steps of 0.1 ε_t (what is asserted holds for whichever step cuts first)
     first = LoadStepper(scene.solver, scene.set_load, scene.hooks,
                         StepperOptions(initial_step=0.4, max_step=0.4, min_step=0.4 / 64))
-    first.run(max_steps=1)
+    assert not first.run(max_steps=1).failure
     st = LoadStepper(scene.solver, scene.set_load, scene.hooks,
                      StepperOptions(initial_step=1 / 30, max_step=1 / 30, min_step=1 / 240))
     st.fraction, st.step = first.fraction, first.step
     while epm.cells.count() == before and st.fraction < 2 / 3 - 1e-12:
-        st.run(max_steps=1)
+        report = st.run(max_steps=1)
+        assert not report.failure, report.failure
     assert epm.cells.count() > before, "no growth within 2 ε_t"
     keys0 = compat.original_cell_index(scene.domain)[: epm.cells.n_owned]
     part = epm.cells.partition

@@ -252,7 +252,8 @@ def test_prism_outputs_agree(comm, shared_tmp):
     and crack area equal the last history row; the last crack file holds that many polygons, whose areas
     (recomputed from their vertices) sum to the crack area (1e-9 relative); the crack area starts at
     the flaw's own cut cells, whose sections approximate the disc (π a², within the staircase of the
-    disc edge: ±35 % at 6 mm cells on a 20 mm radius, ~2·h/a); the summary's milestones are the history's."""
+    disc edge: its scale is h/a = 30 % at 6 mm cells on a 20 mm radius; 35 % is that with a margin); the
+    summary's milestones are the history's."""
     out = Path(shared_tmp) / "prism"
     assert prism.main(PRISM_MESH + ["--steps", "5", "--increment", "0.0071", "--out", str(out)]) == 0
     if comm.rank != 0:
@@ -278,7 +279,7 @@ def test_prism_outputs_agree(comm, shared_tmp):
     grown = [r["step"] for r in rows if r["cut_cells"] > summary["initial_cut_cells"]]
     assert (summary["first_damage"] or {}).get("step") == (damaged[0] if damaged else None)
     assert (summary["first_growth"] or {}).get("step") == (grown[0] if grown else None)
-    peak = max(rows, key=lambda r: -r["force"])
+    peak = max(rows, key=lambda r: abs(r["force"]))
     assert summary["peak"]["step"] == peak["step"]
     assert summary["peak_force"] == pytest.approx(max(abs(r["force"]) for r in rows), rel=1e-12)
 

@@ -89,3 +89,23 @@ def test_damage_epm_serial_equals_parallel(comm):
     assert len(ks) > 0
     np.testing.assert_array_equal(kw, ks)
     np.testing.assert_allclose(cw, cs, rtol=0, atol=1e-9 * np.abs(cs).max())
+
+
+def test_damage_changes_in_cut_cells_do_not_count_as_post_step_changes(comm):
+    """A cut cell's bulk stress is the contact's residual, so its D no longer matters: the scene hands the
+    EPM's cut mask to the damage law, whose post-step change count then skips cut cells. Checked on a
+    box pulled far past the tensile onset (every cell's D rises): all cells cut → 0 changes; none → all."""
+    domain = box_mesh(comm, (1.0, 1.0, 1.0), (3, 3, 3))
+    law = Damage(P)
+    epm = ElementPartition(domain, ContactParameters(), grow=True)
+    scene = Scene(domain, law, [Fixed(Face("zmin"), (0, 1, 2))],
+                  [Displacement(Face("zmax"), 2, 5 * P.sigma_t / P.E)], epm=epm)
+    assert law.history.cut_mask is not None
+    scene.set_load(1.0)
+    assert scene.solver.solve().converged
+    n_cells = domain.topology.index_map(3).size_global
+    for cut, expected in ((True, 0), (False, n_cells)):
+        law.D.x.array[:] = 0.0
+        law.history.cut_mask = lambda c=cut: np.full(len(law.D.x.array), c)
+        law.history.commit()
+        assert law.history.post_step() == expected

@@ -124,3 +124,21 @@ def test_parallel_answer_equals_serial(comm):
         histories.append(np.array(values))
     assert histories[0].shape == (4,)
     np.testing.assert_allclose(histories[0], histories[1], rtol=1e-10)
+
+
+@pytest.mark.parametrize("line_search", ["bt", "cp"])
+def test_line_search_option_reaches_snes_and_solves(comm, line_search):
+    """SolverOptions.line_search sets the SNES line search of the solver's prefix (what --line-search
+    passes), and either one solves the path-independent stiffening problem to the same answer (Newton
+    rtol 1e-9 → 1e-7)."""
+    from petsc4py import PETSc
+
+    scene = tension_scene(comm, stiffening_law(beta=1000.0), SolverOptions(line_search=line_search))
+    prefix = scene.solver.snes.getOptionsPrefix()
+    assert PETSc.Options().getString(prefix + "snes_linesearch_type") == line_search
+    scene.set_load(1.0)
+    assert scene.solver.solve().converged
+    reference = tension_scene(comm, stiffening_law(beta=1000.0))
+    reference.set_load(1.0)
+    assert reference.solver.solve().converged
+    assert scene.reactions()[0] == pytest.approx(reference.reactions()[0], rel=1e-7)
