@@ -93,7 +93,7 @@ def main(argv: list[str]) -> int:
         volume = epm.opening_volume(scene.u, scene.dx, region=region)
         observables[f"volume_{name}"] = lambda f=volume: compat.assemble_scalar(f, domain.comm)
         observables[f"area_{name}"] = lambda r=region: region_area(epm, r)
-        observables[f"damaged_{name}"] = lambda r=region: damaged_cells(law, 0.1, within=r, cut=epm.cells)
+        observables[f"damaged_{name}"] = lambda r=region: damaged_cells(law, within=r, cut=epm.cells)
     curve = Curve(x="pressure", y="volume_middle", xlabel="fluid pressure [MPa]",
                   ylabel="middle fracture opening volume [cm³]", x_scale=1e-6, y_scale=1e6)
     return run_case(scene, law, args, title="three hydraulic fractures", load_scale=total,

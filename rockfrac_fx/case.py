@@ -91,9 +91,10 @@ def damage_field(law: VMIB | Damage) -> tuple[fem.Function, np.ndarray]:
     return law.D, law.D.x.array
 
 
-def damaged_cells(law: VMIB | Damage, threshold: float = 0.5, within: fem.Function | None = None,
+def damaged_cells(law: VMIB | Damage, threshold: float = 0.1, within: fem.Function | None = None,
                   cut: CutCells | None = None) -> int:
-    """Global number of owned cells whose damage measure exceeds `threshold`, among the cells where the
+    """Global number of owned cells whose damage measure exceeds `threshold` (default 0.1, as in the
+    damage figure: VMIB bond integrity below 0.9, softening has begun), among the cells where the
     DG0 0/1 field `within` is 1 and, given the element partition's `cut` cells, not cut (a cut cell is
     crack: its strain carries the opening or slip and its damage no longer means anything)."""
     n = law.history.n_owned
@@ -145,7 +146,7 @@ def run_case(scene: Scene, law: VMIB | Damage, args: argparse.Namespace, *, titl
     """Step the scene to the full load with the standard observables and outputs; the exit code.
 
     summary.json gets, besides Run's entries, the milestones `first_damage` (first step with an uncut
-    cell of damage measure > 0.5, the `damaged_cells` column), `first_growth` (first step cutting cells
+    cell of damage measure > 0.1, the `damaged_cells` column), `first_growth` (first step cutting cells
     beyond the flaws) and `peak` (largest |force|),
     each {step, load, force} or None, and `peak_force`; `extra_summary(milestones)` adds the case's own."""
     domain, epm = scene.domain, scene.epm
