@@ -10,8 +10,8 @@ plane (shear) or normal to the most tensile principal stress (tension), and thei
 (frictionless by default, Coulomb with `--friction`). The paper shows scattered damage in the weak
 cells, crack initiation near step 175 (d = 0.621 mm), then a very short, brittle rupture along a shear
 fault. Measured on coarse meshes (docs/case_heterogeneous_cylinder.md): scattered damage, the peak near
-step 200 at ~0.48 σ_c, and a two-step rupture that shatters the middle of the specimen rather than
-one clean fault.
+step 200 at 0.47–0.48 σ_c (2.5k–7.9k tets), and a two-step rupture that shatters the middle of the
+specimen rather than one clean fault.
 
 Choices where the paper is silent (all options):
 * platens: frictionless rollers (top and bottom hold u_z only; one base vertex pinned in x and y and a
