@@ -1,19 +1,26 @@
 """What the two VMIB compression cubes (cases/two_inclined_cracks.py, cases/elliptical_crack.py) share:
 a 1 m cube, supports invariant under the half-turn about the y axis, flaws placed clear of the grid's
-nodes and section centroids, and the compression curve.
+nodes and section centroids, the scene of the options, and the compression curve.
 """
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Callable
 
 import numpy as np
+from mpi4py import MPI
 
-from meshes.box import box_points_cells
-from rockfrac_fx.case import Curve
+from meshes.box import box_mesh, box_points_cells
+from rockfrac_fx.case import Curve, contact
+from rockfrac_fx.cli import solver_options
 from rockfrac_fx.epm.flaws import Flaw
+from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.epm.partition import cut_tetrahedra
-from rockfrac_fx.loading import Face, Fixed, Point
+from rockfrac_fx.loading import Displacement, Face, Fixed, Point
+from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
+from rockfrac_fx.scene import Scene
+from rockfrac_fx.sphere import get_rule
 
 L = 1.0
 COMPRESSION = Curve(xlabel="shortening [mm]", ylabel="compressive force [kN]", x_scale=-1e3, y_scale=-1e-3)
@@ -60,3 +67,18 @@ def centred_supports() -> list[Fixed]:
     return [Fixed(Face("zmin"), (2,)),
             Fixed(Point((L / 2, L / 2, 0.0)), (0, 1)), Fixed(Point((L / 2, L / 2, L)), (0, 1)),
             Fixed(Point((L, L / 2, 0.0)), (1,)), Fixed(Point((0.0, L / 2, L)), (1,))]
+
+
+def compression_scene(args: argparse.Namespace, flaws: list[Flaw], name: str,
+                      comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Scene, VMIB, float]:
+    """(scene, law, total shortening): the VMIB cube with `flaws` (EPM, growing), on the centred
+    supports, its top pushed down by steps × increment ε_t·L."""
+    params = VMIBParameters()
+    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken,
+               cut_integrity=args.cut_integrity)
+    domain = box_mesh(comm, (L, L, L), tuple(args.nodes))
+    epm = ElementPartition(domain, contact(args), flaws=flaws, grow=True)
+    total = args.steps * args.increment * params.eps_t * L
+    scene = Scene(domain, law, fixed=centred_supports(), driven=[Displacement(Face("zmax"), 2, -total)],
+                  solver_options=solver_options(args), epm=epm, name=name)
+    return scene, law, total

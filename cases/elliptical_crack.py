@@ -37,16 +37,11 @@ import sys
 import numpy as np
 from mpi4py import MPI
 
-from cases.cube_compression import COMPRESSION, L, centred_supports, clear_of_sections, off_node_shift
-from meshes.box import box_mesh
-from rockfrac_fx.case import add_contact_arguments, add_vmib_cut_argument, case_parser, contact, run_case
-from rockfrac_fx.cli import solver_options
+from cases.cube_compression import COMPRESSION, L, clear_of_sections, compression_scene, off_node_shift
+from rockfrac_fx.case import add_contact_arguments, add_vmib_cut_argument, case_parser, run_case
 from rockfrac_fx.epm.flaws import Flaw, dip_vector, ellipse, inclined_normal
-from rockfrac_fx.epm.method import ElementPartition
-from rockfrac_fx.loading import Displacement, Face
-from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
+from rockfrac_fx.materials.vmib import VMIB
 from rockfrac_fx.scene import Scene
-from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
 
 
@@ -88,16 +83,8 @@ def check(args: argparse.Namespace) -> None:
 def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Scene, VMIB, float]:
     """(scene, law, total shortening) of the checked options."""
     check(args)
-    params = VMIBParameters()
     flaw = inclined_ellipse(args.nodes, args.a, args.b, args.angle)
-    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken,
-               cut_integrity=args.cut_integrity)
-    domain = box_mesh(comm, (L, L, L), tuple(args.nodes))
-    epm = ElementPartition(domain, contact(args), flaws=[flaw], grow=True)
-    total = args.steps * args.increment * params.eps_t * L
-    scene = Scene(domain, law, fixed=centred_supports(), driven=[Displacement(Face("zmax"), 2, -total)],
-                  solver_options=solver_options(args), epm=epm, name="elliptical_crack")
-    return scene, law, total
+    return compression_scene(args, [flaw], "elliptical_crack", comm)
 
 
 def main(argv: list[str]) -> int:
