@@ -68,7 +68,8 @@ def test_shear_failure_cuts_on_the_mohr_coulomb_plane_and_faces_carry_contact(co
 
 def test_damage_epm_serial_equals_parallel(comm):
     """Tension with heterogeneous strength (Weibull, seeded by original cell index) on COMM_WORLD and
-    COMM_SELF: the same cut cells and reaction history (1e-9 relative)."""
+    COMM_SELF: the same cut cells and reaction history (1e-7 of the peak: two solves stopped at Newton's
+    rtol 1e-9 differ by that times the conditioning; a different cut or damage step moves it by ≥ 1e-4)."""
     from rockfrac_fx.heterogeneity import weibull_field
 
     results = []
@@ -88,7 +89,7 @@ def test_damage_epm_serial_equals_parallel(comm):
     (kw, cw), (ks, cs) = results
     assert len(ks) > 0
     np.testing.assert_array_equal(kw, ks)
-    np.testing.assert_allclose(cw, cs, rtol=0, atol=1e-9 * np.abs(cs).max())
+    np.testing.assert_allclose(cw, cs, rtol=0, atol=1e-7 * np.abs(cs).max())
 
 
 def test_damage_changes_in_cut_cells_do_not_count_as_post_step_changes(comm):

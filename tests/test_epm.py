@@ -144,12 +144,14 @@ def cut_keys(scene, epm):
 
 
 def test_growth_is_the_same_serially_and_in_parallel(comm):
-    """The notched VMIB block on COMM_WORLD and on COMM_SELF: the same steps, the same cut cells (by
-    original cell index) and the same load–displacement curve (1e-9 of the peak: LU, Newton rtol 1e-9,
-    carried by the intact material). A new section follows the strain of a fully softened cell, whose
-    nodes may hang on bonds of stiffness f_min·E = 1e-6 E: Newton's rtol 1e-9 fixes that strain only to
-    ~1e-9/f_min = 1e-3, so per-cell areas are held to 1e-2 and the total (≈90 sections, at most a few
-    of them turned) to 1e-4 (seen: 2e-10 on one CPU, 6e-6 on another). Cells must actually be cut."""
+    """The notched VMIB block on COMM_WORLD and on COMM_SELF: the same steps, the same cut cells (by original
+    cell index) and the same load–displacement curve (1e-7 of the peak: two solves stopped at Newton's
+    rtol 1e-9 differ by that times the conditioning, seen up to 2e-9 of the peak from run to run; a
+    different step or cut moves it by ≥ 1e-4). A new section follows the strain of a fully softened
+    cell, whose nodes may hang on bonds of stiffness f_min·E = 1e-6 E: Newton's rtol 1e-9 fixes that
+    strain only to ~1e-9/f_min = 1e-3, so per-cell areas are held to 1e-2 and the total (≈90 sections,
+    at most a few of them turned) to 1e-4 (seen: 2e-10 on one CPU, 6e-6 on another). Cells must actually
+    be cut."""
     results = []
     for c in (comm, MPI.COMM_SELF):
         scene, epm = notched_vmib_scene(c)
@@ -163,7 +165,7 @@ def test_growth_is_the_same_serially_and_in_parallel(comm):
     assert [r.fraction for r in rw.records] == [r.fraction for r in rs.records]
     assert len(ks) > is_ > 0, "the post-step routine cut no cell"
     np.testing.assert_array_equal(kw, ks)
-    np.testing.assert_allclose(cw, cs, rtol=0, atol=1e-9 * np.abs(cs).max())
+    np.testing.assert_allclose(cw, cs, rtol=0, atol=1e-7 * np.abs(cs).max())
     np.testing.assert_allclose(aw, as_, rtol=1e-2)
     assert aw.sum() == pytest.approx(as_.sum(), rel=1e-4)
 

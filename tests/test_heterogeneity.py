@@ -108,16 +108,17 @@ def cylinder_compression(comm, shape: float, steps: int = 16):
 
 
 def test_heterogeneous_cylinder_parallel_equals_serial(comm):
-    """The damage field keyed by original cell index and the stress history on COMM_WORLD equal a
-    COMM_SELF run: D to 1e-10 absolute, stresses to 1e-9 relative (LU, identical steps; the post-peak
-    cascades amplify round-off of ~1e-15). The run must damage cells and pass its peak."""
+    """The damage field keyed by original cell index and the stress history on COMM_WORLD equal a COMM_SELF
+    run: D to 1e-8 absolute, stresses to 1e-7 relative (LU, identical steps; two solves stopped at
+    Newton's rtol 1e-9 differ by that times the conditioning, which the post-peak cascades raise; a cell
+    damaged on one side only would differ by ≥ 0.5). The run must damage cells and pass its peak."""
     runs = [cylinder_compression(c, 3.0) for c in (comm, MPI.COMM_SELF)]
     (law_w, mesh_w, stress_w), (law_s, mesh_s, stress_s) = runs
     D_world = global_by_original(mesh_w, cell_values(law_w.D))
     D_serial = global_by_original(mesh_s, cell_values(law_s.D))
     assert np.count_nonzero(D_serial) > 0.1 * len(D_serial)
-    np.testing.assert_allclose(D_world, D_serial, rtol=0, atol=1e-10)
-    np.testing.assert_allclose(stress_w, stress_s, rtol=1e-9)
+    np.testing.assert_allclose(D_world, D_serial, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(stress_w, stress_s, rtol=1e-7)
     assert stress_s[-1] < 0.5 * stress_s.max()
 
 

@@ -158,14 +158,15 @@ def run_curve(comm, **kw):
 def test_tension_curve_serial_equals_parallel(comm):
     """A small VMIB bar pulled past its peak (homogeneous softening to 1.9 ε_t, before it could snap
     back): the load–displacement curve on COMM_WORLD equals the one on COMM_SELF (serial, on every
-    rank) to 1e-9 relative to the peak load (LU, same steps; softening states amplify round-off, so not
-    1e-12). The curve rises, peaks and softens, and matches the material-point uniaxial-stress curve."""
+    rank) to 1e-7 of the peak load (LU, same steps; two solves stopped at Newton's rtol 1e-9 differ by
+    that times the conditioning, which softening raises). The curve rises, peaks and softens, and matches the
+    material-point uniaxial-stress curve."""
     report_w, curve_w, _ = run_curve(comm)
     report_s, curve_s, _ = run_curve(MPI.COMM_SELF)
     assert report_w.completed and report_s.completed
     assert [r.fraction for r in report_w.records] == [r.fraction for r in report_s.records]
     peak = np.abs(curve_s[:, 1]).max()
-    np.testing.assert_allclose(curve_w[:, 1], curve_s[:, 1], rtol=0, atol=1e-9 * peak)
+    np.testing.assert_allclose(curve_w[:, 1], curve_s[:, 1], rtol=0, atol=1e-7 * peak)
     k = int(np.argmax(curve_s[:, 1]))
     assert 0 < k < len(curve_s) - 1 and curve_s[-1, 1] < 0.8 * peak
     # homogeneous state: the bar's stress (reaction / area 1) is the material point's uniaxial stress
