@@ -43,14 +43,21 @@ import sys
 from mpi4py import MPI
 
 from meshes.gmsh_shapes import cylinder_mesh
-from rockfrac_fx.case import Curve, add_contact_arguments, case_parser, contact, run_case
+from rockfrac_fx.case import (
+    Curve,
+    add_contact_arguments,
+    add_weibull_arguments,
+    case_parser,
+    contact,
+    damage_parameters,
+    run_case,
+)
 from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.epm.method import ElementPartition
-from rockfrac_fx.heterogeneity import weibull_field
 from rockfrac_fx.loading import Displacement, Face, Fixed, Point
 from rockfrac_fx.materials.damage import TENSION_ONSETS, Damage, DamageParameters
 from rockfrac_fx.scene import Scene
-from rockfrac_fx.validate import check_choice, check_finite_range, check_int_range, run_cli
+from rockfrac_fx.validate import check_choice, check_finite_range, run_cli
 
 H, R = 2.0, 0.5                    # paper Table 2 [m]
 E_MEAN, NU, SIGMA_C_MEAN = 73.5e9, 0.25, 50.0e6
@@ -58,7 +65,6 @@ PAPER_MESH_SIZE = 0.0506           # meshes.gmsh_shapes: 57,181 tets (paper 57,1
 PAPER_INCREMENT_MM = 3.55e-3
 DEFAULT_STEPS = 300
 PLATENS = ("rollers", "clamped")
-MAX_SHAPE = 1e4
 RESIDUAL_BULK = 1e-2
 
 
@@ -79,17 +85,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
     checked(p, "--sigma-c", type=float, default=SIGMA_C_MEAN,
             check=lambda v: check_finite_range("sigma-c", v, low=0.0, low_open=True),
             help="mean uniaxial compressive strength [Pa]; σ_t = σ_c/10 with the same multiplier")
-    checked(p, "--weibull-E", type=float, default=5.0,
-            check=lambda v: check_finite_range("weibull-E", v, low=1.0, high=MAX_SHAPE),
-            help=f"Weibull shape a of the stiffness, in [1, {MAX_SHAPE:g}] (large: nearly uniform)")
-    checked(p, "--weibull-strength", type=float, default=4.0,
-            check=lambda v: check_finite_range("weibull-strength", v, low=1.0, high=MAX_SHAPE),
-            help=f"Weibull shape a of the strengths, in [1, {MAX_SHAPE:g}] (large: nearly uniform)")
-    checked(p, "--seed-E", type=int, default=1, check=lambda v: check_int_range("seed-E", v, low=0),
-            help="random seed of the stiffness field")
-    checked(p, "--seed-strength", type=int, default=2,
-            check=lambda v: check_int_range("seed-strength", v, low=0),
-            help="random seed of the strength field (give it another seed than --seed-E)")
+    add_weibull_arguments(p, stiffness=5.0, strength=4.0)
     add_contact_arguments(p, residual_bulk=RESIDUAL_BULK)
     checked(p, "--platens", default="rollers", check=lambda v: check_choice("platens", v, PLATENS),
             help="end conditions: rollers (frictionless platens, pinned base vertices) or clamped")
@@ -106,14 +102,10 @@ def parser() -> argparse.ArgumentParser:
 
 
 def material(domain, args: argparse.Namespace) -> DamageParameters:
-    """Weibull fields of E and σ_c (σ_t = σ_c/10 with the same multiplier), the other constants uniform."""
-    defaults = DamageParameters()
-    strength = weibull_field(domain, 1.0, args.weibull_strength, seed=args.seed_strength, name="strength")
-    sigma_c, sigma_t = strength.copy(), strength.copy()
-    sigma_c.x.array[:] *= args.sigma_c
-    sigma_t.x.array[:] *= args.sigma_c * defaults.sigma_t / defaults.sigma_c
-    return DamageParameters(E=weibull_field(domain, args.E, args.weibull_E, seed=args.seed_E, name="E"),
-                            nu=args.nu, sigma_c=sigma_c, sigma_t=sigma_t, tension_onset=args.tension_onset)
+    """Weibull fields of E and the strengths (σ_t = σ_c/10 with the same multiplier), ν uniform."""
+    ratio = DamageParameters().sigma_t / DamageParameters().sigma_c
+    return damage_parameters(domain, args, E=args.E, nu=args.nu, sigma_c=args.sigma_c,
+                             sigma_t=args.sigma_c * ratio, tension_onset=args.tension_onset)
 
 
 def supports(platens: str) -> list[Fixed]:

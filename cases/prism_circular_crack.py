@@ -45,24 +45,30 @@ from mpi4py import MPI
 
 from meshes.gmsh_shapes import prism_mesh
 from rockfrac_fx import compat
-from rockfrac_fx.case import Curve, add_contact_arguments, case_parser, contact, run_case
+from rockfrac_fx.case import (
+    Curve,
+    add_contact_arguments,
+    add_weibull_arguments,
+    case_parser,
+    contact,
+    damage_parameters,
+    run_case,
+)
 from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.epm.flaws import Flaw, disc, inclined_normal
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.epm.partition import cut_tetrahedra
-from rockfrac_fx.heterogeneity import weibull_field
 from rockfrac_fx.loading import Displacement, Face, Fixed, Point
 from rockfrac_fx.materials.damage import TENSION_ONSETS, Damage, DamageParameters
 from rockfrac_fx.output import gather_cells
 from rockfrac_fx.scene import Scene
-from rockfrac_fx.validate import check_choice, check_finite_range, check_int_range, run_cli
+from rockfrac_fx.validate import check_choice, check_finite_range, run_cli
 
 LX, LY, LZ = 0.1, 0.1, 0.3          # paper Table 3 [m]
 PAPER_RADIUS, PAPER_DIP = 0.02, 45.0
 PAPER_INCREMENT_MM = 3.55e-5
 DEFAULT_STEPS = 800
 SECTION_Y = 0.05
-MAX_SHAPE = 1e4
 RESIDUAL_BULK = 1e-3
 
 
@@ -89,16 +95,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
     checked(p, "--tension-onset", default="strain",
             check=lambda v: check_choice("tension-onset", v, TENSION_ONSETS),
             help="tensile failure by the principal strain (paper eq. 11) or by the principal stress")
-    checked(p, "--weibull-E", type=float, default=None,
-            check=lambda v: check_finite_range("weibull-E", v, low=1.0, high=MAX_SHAPE),
-            help=f"Weibull shape a of the stiffness, in [1, {MAX_SHAPE:g}] (default: homogeneous)")
-    checked(p, "--weibull-strength", type=float, default=None,
-            check=lambda v: check_finite_range("weibull-strength", v, low=1.0, high=MAX_SHAPE),
-            help=f"Weibull shape a of σ_c and σ_t, in [1, {MAX_SHAPE:g}] (default: homogeneous)")
-    checked(p, "--seed-E", type=int, default=1, check=lambda v: check_int_range("seed-E", v, low=0),
-            help="random seed of the stiffness field")
-    checked(p, "--seed-strength", type=int, default=2,
-            check=lambda v: check_int_range("seed-strength", v, low=0), help="random seed of the strengths")
+    add_weibull_arguments(p, stiffness=None, strength=None)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -115,16 +112,7 @@ def flaw(args: argparse.Namespace) -> Flaw:
 
 def material(domain, args: argparse.Namespace) -> DamageParameters:
     """Table 3 = the defaults; optional Weibull fields (σ_t scaled by the same multiplier as σ_c)."""
-    p = DamageParameters(tension_onset=args.tension_onset)
-    fields = {}
-    if args.weibull_E is not None:
-        fields["E"] = weibull_field(domain, p.E, args.weibull_E, seed=args.seed_E, name="E")
-    if args.weibull_strength is not None:
-        m = weibull_field(domain, 1.0, args.weibull_strength, seed=args.seed_strength, name="strength")
-        for name in ("sigma_c", "sigma_t"):
-            fields[name] = m.copy()
-            fields[name].x.array[:] *= getattr(p, name)
-    return DamageParameters(**(vars(p) | fields)) if fields else p
+    return damage_parameters(domain, args, tension_onset=args.tension_onset)
 
 
 def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Scene, Damage, float]:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from dolfinx import fem
@@ -25,8 +25,9 @@ from dolfinx import fem
 from rockfrac_fx import compat
 from rockfrac_fx.cli import add_common_arguments, checked, stepper_options
 from rockfrac_fx.epm.contact import ContactParameters, CutCells
+from rockfrac_fx.heterogeneity import weibull_field
 from rockfrac_fx.loading import bounding_box
-from rockfrac_fx.materials.damage import Damage
+from rockfrac_fx.materials.damage import Damage, DamageParameters
 from rockfrac_fx.materials.vmib import VMIB
 from rockfrac_fx.output import gather_cells, plot_curve, render_cells, render_cracks
 from rockfrac_fx.run import Run, log0
@@ -81,6 +82,42 @@ def add_vmib_cut_argument(p: argparse.ArgumentParser) -> None:
 def contact(args: argparse.Namespace) -> ContactParameters:
     """Table 1 contact with the options of `add_contact_arguments`."""
     return ContactParameters(friction=args.friction, residual_bulk=args.residual_bulk)
+
+
+MAX_WEIBULL_SHAPE = 1e4
+
+
+def add_weibull_arguments(p: argparse.ArgumentParser, stiffness: float | None,
+                          strength: float | None) -> None:
+    """`--weibull-E`, `--weibull-strength` (Weibull shapes a; None: homogeneous) and their seeds, read by
+    `damage_parameters`."""
+    for option, default, what in (("weibull-E", stiffness, "the stiffness"),
+                                  ("weibull-strength", strength, "σ_c and σ_t (one multiplier)")):
+        checked(p, f"--{option}", type=float, default=default,
+                check=lambda v, o=option: check_finite_range(o, v, low=1.0, high=MAX_WEIBULL_SHAPE),
+                help=f"Weibull shape a of {what}, in [1, {MAX_WEIBULL_SHAPE:g}] (large: nearly uniform; "
+                     "unset: homogeneous)")
+    checked(p, "--seed-E", type=int, default=1, check=lambda v: check_int_range("seed-E", v, low=0),
+            help="random seed of the stiffness field")
+    checked(p, "--seed-strength", type=int, default=2,
+            check=lambda v: check_int_range("seed-strength", v, low=0),
+            help="random seed of the strength field (give it another seed than --seed-E)")
+
+
+def damage_parameters(domain, args: argparse.Namespace, **uniform) -> DamageParameters:
+    """DamageParameters of `uniform` (over the defaults) with the Weibull fields of
+    `add_weibull_arguments`: E of mean E; σ_c and σ_t times one strength multiplier of mean 1 (a weak
+    cell is weak in both). Keyed by original cell index: the same rock on any number of ranks."""
+    p = DamageParameters(**uniform)
+    fields = {}
+    if args.weibull_E is not None:
+        fields["E"] = weibull_field(domain, p.E, args.weibull_E, seed=args.seed_E, name="E")
+    if args.weibull_strength is not None:
+        m = weibull_field(domain, 1.0, args.weibull_strength, seed=args.seed_strength, name="strength")
+        for name in ("sigma_c", "sigma_t"):
+            fields[name] = m.copy()
+            fields[name].x.array[:] *= getattr(p, name)
+    return replace(p, **fields) if fields else p
 
 
 def damage_field(law: VMIB | Damage) -> tuple[fem.Function, np.ndarray]:
