@@ -45,12 +45,14 @@ from rockfrac_fx.epm.flaws import disc
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import Face, Fixed
 from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
+from rockfrac_fx.run import log0
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.sphere import get_rule
-from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
+from rockfrac_fx.validate import ParameterError, check_choice, check_finite_range, run_cli
 
 LX, LY, LZ = 1.0, 1.5, 1.0
 NAMES = ("lower", "middle", "upper")
+CONTROLS = ("pressure", "volume")
 
 
 def main(argv: list[str]) -> int:
@@ -64,6 +66,14 @@ def main(argv: list[str]) -> int:
     checked(p, "--spacing", type=float, default=0.2,
             check=lambda v: check_finite_range("spacing", v, low=0.0, high=0.7, low_open=True),
             help="distance between neighbouring fractures along the well [m], in (0, 0.7]")
+    checked(p, "--control", default="pressure", check=lambda v: check_choice("control", v, CONTROLS),
+            help="what the steps prescribe: pressure (the fluid pressure, as the paper) or volume (the "
+                 "injected fluid volume; the pressure is then an unknown, so the run follows its drop at "
+                 "breakdown)")
+    checked(p, "--volume-step", type=float, default=2e-7,
+            check=lambda v: check_finite_range("volume-step", v, low=0.0, high=1.0, low_open=True),
+            help="with --control volume: fluid volume injected per step into all fractures together [m³], "
+                 "in (0, 1]")
     add_contact_arguments(p)
     add_vmib_cut_argument(p)
     args = p.parse_args(argv)
@@ -79,13 +89,15 @@ def main(argv: list[str]) -> int:
     domain = box_mesh(MPI.COMM_WORLD, (LX, LY, LZ), tuple(args.nodes))
     flaws = [disc((LX / 2, y, LZ / 2), (0, 1, 0), args.radius, axis=(1, 0, 0), pressurised=True, name=name)
              for y, name in zip(planes, NAMES, strict=True)]
-    total = args.steps * args.pressure_step
-    epm = ElementPartition(domain, contact(args), flaws=flaws, pressure=total, grow=True)
+    by_volume = args.control == "volume"
+    total = args.steps * (args.volume_step if by_volume else args.pressure_step)
+    epm = ElementPartition(domain, contact(args), flaws=flaws, pressure=0.0 if by_volume else total,
+                           grow=True)
     law = VMIB(VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
                cut_integrity=args.cut_integrity)
     rollers = [Fixed(Face(f"{axis}{end}"), (i,)) for i, axis in enumerate("xyz") for end in ("min", "max")]
     scene = Scene(domain, law, fixed=rollers, driven=[], solver_options=solver_options(args), epm=epm,
-                  name="hydraulic_fractures")
+                  name="hydraulic_fractures", injected_volume=total if by_volume else None)
 
     total_volume = epm.opening_volume(scene.u, scene.dx)
     observables = {"volume_total": lambda: compat.assemble_scalar(total_volume, domain.comm)}
@@ -94,11 +106,25 @@ def main(argv: list[str]) -> int:
         observables[f"volume_{name}"] = lambda f=volume: compat.assemble_scalar(f, domain.comm)
         observables[f"area_{name}"] = lambda r=region: region_area(epm, r)
         observables[f"damaged_{name}"] = lambda r=region: damaged_cells(law, within=r, cut=epm.cells)
-    curve = Curve(x="pressure", y="volume_middle", xlabel="fluid pressure [MPa]",
-                  ylabel="middle fracture opening volume [cm³]", x_scale=1e-6, y_scale=1e6)
-    return run_case(scene, law, args, title="three hydraulic fractures", load_scale=total,
-                    load_name="pressure", curve=curve, observables=observables,
-                    parameters={"fracture_planes_y": planes})
+    if by_volume:
+        curve = Curve(x="volume_total", y="pressure", xlabel="injected fluid volume [cm³]",
+                      ylabel="fluid pressure [MPa]", x_scale=1e6, y_scale=1e-6)
+    else:
+        curve = Curve(x="pressure", y="volume_middle", xlabel="fluid pressure [MPa]",
+                      ylabel="middle fracture opening volume [cm³]", x_scale=1e-6, y_scale=1e6)
+    control = scene.volume_control
+    if control is not None:
+        observables["compliance_growth"] = lambda: control.compliance / control.initial_compliance
+    code = run_case(scene, law, args, title="three hydraulic fractures", load_scale=total,
+                    load_name=args.control, curve=curve, observables=observables,
+                    parameters={"fracture_planes_y": planes},
+                    extra_summary=lambda marks: {"mechanism": control.mechanism} if control else {})
+    if control is not None and control.mechanism is not None:
+        log0(domain.comm, "warning: from an injected volume of {volume:.4g} m³ (pressure {pressure:.4g} Pa) "
+                          "the injection compliance is {compliance_growth:.3g} × the elastic one: the cut "
+                          "cells opened a mechanism; the states beyond are not physical"
+                          .format(**control.mechanism))
+    return code
 
 
 def slabs(domain, planes: list[float]) -> list[fem.Function]:

@@ -189,9 +189,9 @@ def run_case(scene: Scene, law: VMIB | Damage, args: argparse.Namespace, *, titl
     domain, epm = scene.domain, scene.epm
     cut = epm.cells if epm is not None else None
     standard: dict[str, Callable[[], float]] = {}
-    if load_name == "pressure":
+    if epm is not None and epm.pressure is not None:
         standard["pressure"] = lambda: float(epm.pressure.value)
-    else:
+    if scene.boundary.values:
         standard[load_name] = lambda: scene.boundary.values[0].value.item()
         standard["force"] = lambda: scene.reactions()[0]
     standard["damaged_cells"] = lambda: damaged_cells(law, cut=cut)
@@ -220,14 +220,14 @@ def run_case(scene: Scene, law: VMIB | Damage, args: argparse.Namespace, *, titl
 def milestones(run: Run, load_name: str, initial_cut: int | None) -> dict:
     """First damage, first growth (initial_cut: cells cut by the flaws; None: no partition) and the peak
     of the recorded steps, each {step, load, force} (None: not reached)."""
-    columns = {name: run.column(name) for name in ("step", load_name, "damaged_cells")}
+    columns = {name: run.column(name) for name in ("step", "load", "damaged_cells")}
     force = np.abs(run.column("force")) if "force" in run.observables else None
 
     def at(mask: np.ndarray) -> dict | None:
         if not mask.any():
             return None
         i = int(np.argmax(mask))
-        mark = {"step": int(columns["step"][i]), load_name: float(columns[load_name][i])}
+        mark = {"step": int(columns["step"][i]), load_name: float(columns["load"][i])}
         return mark | ({"force": float(force[i])} if force is not None else {})
 
     marks = {"first_damage": at(columns["damaged_cells"] > 0)}

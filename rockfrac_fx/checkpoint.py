@@ -9,7 +9,8 @@ weight, normal, gap; one row per ORIGINAL cell index), the per-cell damage mode,
 of the element partition (normal, side_b, kind, polygon, area, gap_vector keyed by original cell index,
 with the input nodes of each cell's vertices so that side_b follows a different local vertex order).
 The caller's dict (step, load fraction, next increment, history rows, parameters with the RNG seeds)
-goes to state.json, together with the solver's force scale (its absolute Newton tolerance).
+goes to state.json, together with the solver's force scale (its absolute Newton tolerance) and, under
+volume control, the fluid pressure (an unknown there) and the first step's injection compliance.
 
 Rank 0 gathers everything into one state-NNNNNN.npz, written to a temporary name and renamed, then
 replaces state.json (which names the npz) the same way, and only then deletes older npz files: a run
@@ -122,6 +123,9 @@ def save(scene, directory: str | os.PathLike, state: dict) -> Path:
         os.replace(tmp, directory / npz)
         meta = {"format": FORMAT, "arrays": npz, "ranks": comm.size,
                 "solver_force_scale": float(scene.solver.force_scale)}
+        if scene.volume_control is not None:
+            meta["pressure"] = float(scene.volume_control.pressure.value)
+            meta["initial_compliance"] = float(scene.volume_control.initial_compliance)
         write_json_atomic(path, meta | state)
         for old in directory.glob("state-*.npz"):
             if old.name != npz:
@@ -162,12 +166,13 @@ def load(scene, directory: str | os.PathLike) -> dict:
     for hooks in scene.hooks.hooks:
         if hasattr(hooks, "update_integrity"):
             hooks.update_integrity()
-    solver = scene.solver
-    solver.force_scale = float(state["solver_force_scale"])
-    if solver.force_scale > 0:
-        o = solver.options
-        solver.snes.setTolerances(atol=max(o.atol, o.atol_scale * solver.force_scale))
+    scene.solver.set_force_scale(float(state["solver_force_scale"]))
     scene.set_load(float(state["fraction"]))
+    if scene.volume_control is not None:
+        control = scene.volume_control
+        control.pressure.value = state["pressure"]
+        control.committed_pressure = state["pressure"]
+        control.initial_compliance = state["initial_compliance"]
     return state
 
 

@@ -76,6 +76,17 @@ def assemble_residual(
     dolfinx.fem.petsc.set_bc(b, bcs, x, -1.0)
 
 
+def assemble_vector(b: PETSc.Vec, L: fem.Form) -> None:
+    """Add the assembled linear form `L` into b (ghost contributions summed to their owners)."""
+    dolfinx.fem.petsc.assemble_vector(b, L)
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+
+
+def zero_dirichlet_rows(b: PETSc.Vec, bcs: list[fem.DirichletBC]) -> None:
+    """Set the Dirichlet entries of b to zero."""
+    dolfinx.fem.petsc.set_bc(b, bcs, None, 0.0)
+
+
 def assemble_scalar(M: fem.Form, comm: MPI.Comm) -> float:
     """Global value of an assembled scalar form (summed over ranks)."""
     return comm.allreduce(fem.assemble_scalar(M), op=MPI.SUM)

@@ -16,10 +16,12 @@ from dolfinx import fem, mesh
 
 from rockfrac_fx import compat
 from rockfrac_fx.epm.method import ElementPartition
+from rockfrac_fx.injection import VolumeControl
 from rockfrac_fx.loading import BoundaryConditions, Displacement, Fixed
 from rockfrac_fx.materials.elastic import strain
 from rockfrac_fx.solver import NewtonSolver, SolverOptions
 from rockfrac_fx.stepping import NoHooks, StepHooks
+from rockfrac_fx.validate import ParameterError, check_finite_range
 
 # P1 strains are constant per cell: one quadrature point integrates every bulk term exactly.
 CELL_QUADRATURE = {"quadrature_degree": 1}
@@ -46,7 +48,11 @@ class Scene:
         solver_options: SolverOptions | None = None,
         name: str = "scene",
         epm: ElementPartition | None = None,
+        injected_volume: float | None = None,
     ):
+        """injected_volume: volume control [m³ of fluid at the full load] of the pressurised cracks of
+        `epm`, whose pressure is then an unknown (`rockfrac_fx.injection`); None: the load fraction
+        scales the prescribed displacements and the fluid pressure."""
         self.domain = domain
         self.name = name
         self.space = compat.vector_space(domain)
@@ -76,13 +82,27 @@ class Scene:
                 J_secant = J_secant + ufl.derivative(extra, self.u, du)
         self.solver = NewtonSolver(F, self.u, self.boundary.bcs, solver_options, prefix=f"{name}_",
                                    J_secant=J_secant)
-        self.hooks = CombinedHooks([law_hooks] + ([self.epm] if self.epm is not None else []))
+        hooks = [law_hooks] + ([self.epm] if self.epm is not None else [])
+        self.volume_control = None
+        if injected_volume is not None:
+            if self.epm is None or self.epm.pressure is None:
+                raise ParameterError("injected_volume: volume control needs pressurised cracks "
+                                     "(an element partition with a fluid pressure)")
+            check_finite_range("injected_volume", injected_volume, low=0.0, low_open=True)
+            volume = self.epm.opening_volume_form(self.u, self.dx)
+            self.volume_control = VolumeControl(self.solver, self.epm.pressure, volume, injected_volume)
+            self.solver = self.volume_control
+            hooks.append(self.volume_control)
+        self.hooks = CombinedHooks(hooks)
         self._reaction_forms = self.boundary.reaction_forms(F, self.v)
 
     def set_load(self, fraction: float) -> None:
-        """Apply `fraction` of the total load (prescribed displacements and fluid pressure)."""
+        """Apply `fraction` of the total load (prescribed displacements and the fluid pressure, or the
+        injected fluid volume)."""
         self.boundary.set_fraction(fraction)
-        if self.epm is not None:
+        if self.volume_control is not None:
+            self.volume_control.set_load(fraction)
+        elif self.epm is not None:
             self.epm.set_load(fraction)
 
     def reactions(self) -> list[float]:

@@ -145,6 +145,11 @@ class NewtonSolver:
             self.force_scale = norm
             snes.setTolerances(atol=self._atol())
 
+    def set_force_scale(self, value: float) -> None:
+        """Restore the force scale of an earlier run (a restart): the absolute tolerance follows it."""
+        self.force_scale = value
+        self.snes.setTolerances(atol=self._atol())
+
     def _atol(self) -> float:
         return max(self.options.atol, self.options.atol_scale * self.force_scale)
 

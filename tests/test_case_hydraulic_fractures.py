@@ -1,4 +1,5 @@
-"""cases/hydraulic_fractures.py (paper case 4) on a small mesh, up to the pressure of the first growth."""
+"""cases/hydraulic_fractures.py (paper case 4) on a small mesh: under pressure control up to the pressure of
+the first growth, under volume control through the breakdown."""
 
 import json
 from pathlib import Path
@@ -55,9 +56,95 @@ def test_slabs_partition_the_crack(history):
     np.testing.assert_allclose(areas, history["crack_area"], rtol=1e-12)
 
 
+@pytest.fixture(scope="module")
+def injected(module_tmp, history):
+    """The same scene under volume control, in steps of 1/7 of the volume the pressure-controlled run
+    reached at 7 MPa, for 10 steps: past the breakdown (first cuts near 8 MPa on this mesh)."""
+    out = Path(module_tmp) / "hydraulic_fractures_volume"
+    assert main([*volume_args(history), "--checkpoint-every", "7", "--out", str(out)]) == 0
+    MPI.COMM_WORLD.barrier()
+    return np.genfromtxt(out / "history.csv", delimiter=",", names=True, dtype=None, encoding=None)
+
+
+def volume_args(history) -> list[str]:
+    volume_step = history["volume_total"][-1] / 7
+    return [*ARGS[:-4], "--control", "volume", "--steps", "10", "--volume-step", repr(float(volume_step))]
+
+
+def test_volume_control_finds_the_pressure_of_pressure_control(history, injected):
+    """Two controls, one equilibrium: at the volume the pressure-controlled run reached at 7 MPa, the
+    volume-controlled run (the pressure an unknown of the bordered Newton) finds 7 MPa. Loading is
+    monotonic, so the bond history is the current state whatever the steps (1e-6: Newton's rtol 1e-9
+    times the softening's conditioning, and the different intermediate steps of the two paths)."""
+    assert injected["pressure"][6] == pytest.approx(history["pressure"][-1], rel=1e-6)
+    np.testing.assert_allclose(injected["volume_middle"][6], history["volume_middle"][-1], rtol=1e-6)
+
+
+def test_volume_control_holds_the_injected_volume(injected):
+    """The constraint bᵀu = V is linear and enforced by every update: the opening volume of the
+    pressurised cracks equals the injected volume of each step (1e-9: round-off), while the pressure,
+    an unknown, is positive."""
+    np.testing.assert_allclose(injected["volume_total"], injected["load"], rtol=1e-9)
+    assert np.all(injected["pressure"] > 0)
+
+
+def test_breakdown_drops_the_pressure(injected):
+    """Breakdown: up to the first cut beyond the flaws the pressure rises with the injected volume; the
+    step that cuts drops it (a longer crack is more compliant, so the same fluid needs less pressure),
+    which pressure control cannot follow. The drop must exceed the solver tolerance by far (5 %)."""
+    grown = injected["cut_cells"] > injected["cut_cells"][0]
+    assert grown.any(), "no growth: the injected volume stayed below breakdown"
+    first = int(np.argmax(grown))
+    assert first > 0
+    before = injected["pressure"][:first]
+    assert np.all(np.diff(before) > 0)
+    assert injected["pressure"][first] < 0.95 * before.max()
+
+
+def test_a_mechanism_after_breakdown_is_flagged(injected, module_tmp):
+    """On this coarse mesh the crack's cut cells open a near-zero-stiffness mode after the breakdown: the
+    pressure collapses by orders of magnitude at nearly the same volume, so the injection compliance
+    dV/dp grows as much. The summary names the first state whose compliance exceeds 1e3 × the elastic
+    one, and no earlier step's does."""
+    summary = json.loads((Path(module_tmp) / "hydraulic_fractures_volume" / "summary.json").read_text())
+    mechanism = summary["mechanism"]
+    assert mechanism is not None
+    collapsed = int(np.argmax(injected["pressure"] < 1e-3 * injected["pressure"].max()))
+    assert collapsed > 0
+    assert mechanism["volume"] == pytest.approx(injected["load"][collapsed], rel=1e-12)
+    assert np.all(injected["compliance_growth"][:collapsed] <= 1e3)
+    assert mechanism["compliance_growth"] > 1e3
+
+
+def test_volume_control_restarts_with_its_pressure(history, injected, module_tmp):
+    """A restart from the checkpoint of step 7 redoes the steps after it as the uninterrupted run did (its
+    history holds the new steps): the same steps, through the breakdown the same pressures and volumes
+    (1e-9: Newton's rtol from the same state; the mechanism's states are left out, their pressure is
+    round-off of a near-singular tangent, and so are the steps the stepper takes there), the same
+    compliance (1e-4: it is that of the last Newton iterate before convergence, off by about √rtol) and
+    a mechanism flagged after them — the pressure and the reference compliance are part of the
+    checkpoint."""
+    first = Path(module_tmp) / "hydraulic_fractures_volume"
+    out = Path(module_tmp) / "hydraulic_fractures_volume_restart"
+    assert main([*volume_args(history), "--restart", str(first), "--out", str(out)]) == 0
+    MPI.COMM_WORLD.barrier()
+    again = np.genfromtxt(out / "history.csv", delimiter=",", names=True, dtype=None, encoding=None)
+    after = injected[(injected["step"] > 7) & (injected["compliance_growth"] <= 1e3)]
+    assert len(after) >= 2, "the restart should redo the breakdown before the mechanism"
+    again = again[: len(after)]
+    np.testing.assert_array_equal(again["step"], after["step"])
+    for column, rtol in (("load", 1e-12), ("pressure", 1e-9), ("volume_lower", 1e-9),
+                         ("volume_middle", 1e-9), ("compliance_growth", 1e-4)):
+        np.testing.assert_allclose(again[column], after[column], rtol=rtol, err_msg=column)
+    mechanism = json.loads((out / "summary.json").read_text())["mechanism"]
+    assert mechanism is not None and mechanism["volume"] > after["load"][-1]
+
+
 @pytest.mark.parametrize("option, value, named", [("--spacing", "0.1", "spacing"),
                                                    ("--radius", "0.1", "radius"),
-                                                   ("--pressure-step", "-1", "pressure-step")])
+                                                   ("--pressure-step", "-1", "pressure-step"),
+                                                   ("--control", "rate", "control"),
+                                                   ("--volume-step", "0", "volume-step")])
 def test_bad_input_is_refused_with_the_parameter_named(option, value, named, shared_tmp):
     """A fracture closer than two cell layers to its neighbour, under two cells across, or a negative
     pressure step: refused before any mesh is built, naming the parameter."""

@@ -130,11 +130,17 @@ class ElementPartition:
         """Compiled form of Σ A_c (w·n) over (pressurised) cut cells: the crack's opening volume
         (signed: closure counts negative); `region`, a DG0 0/1 field, restricts it to some cells
         (e.g. one of several cracks)."""
+        return compat.form(self.opening_volume_form(u, dx, pressurised_only, region))
+
+    def opening_volume_form(self, u: fem.Function, dx: ufl.Measure, pressurised_only: bool = True,
+                            region: fem.Function | None = None) -> ufl.Form:
+        """The UFL form of `opening_volume`; with pressurised_only, its derivative in u is the fluid
+        pressure's load vector per unit pressure."""
         _, g, _ = gap(u, self.cells)
         marker = self.cells.pressurised if pressurised_only else 1.0
         if region is not None:
             marker = marker * region
-        return compat.form(self.cells.weight * marker * g * dx)
+        return self.cells.weight * marker * g * dx
 
 
 def _global_max_edge(domain: mesh.Mesh) -> float:
