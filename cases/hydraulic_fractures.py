@@ -12,15 +12,22 @@ nx + ny is even (the paper's 30 + 44 is), which maps one outer fracture onto the
 Expected (the paper): the outer fractures open and grow faster than the middle one, which the pressure
 in its neighbours confines (stress shadow); at high pressure the rock between them fails in compression.
 New cuts that touch a pressurised crack are pressurised too: the fluid follows the crack.
-Limitation: under pressure control a pressurised crack grows unstably once its tips soften through
-(breakdown): on 8 × 12 × 8 nodes (radius and spacing 0.3 m) the first cuts come at 8 MPa and the
-stepper finds no equilibrium after them, not with 150 Newton iterations nor with --residual-bulk 1e-2,
-so the run stops there (exit 3, the last converged state kept). Injection (fluid volume) control is
-the physical remedy; it is not implemented yet. history.csv
-records, per fracture (lower/middle/upper in y), the opening volume, the crack area and the number of
-softening uncut cells (bond integrity < 0.9) in its slab of the block (half-way to the neighbours).
+Breakdown: under pressure control (the paper's, the default) a pressurised crack grows unstably once
+its tips soften through: on 8 × 12 × 8 nodes (radius and spacing 0.3 m) the first cuts come near
+8 MPa and the stepper finds no equilibrium after them, so the run stops there (exit 3, the last
+converged state kept). `--control volume` injects a fluid volume per step instead (`--volume-step`,
+all fractures share one pressure, an unknown: `rockfrac_fx.injection`): on that mesh the pressure
+rises to 7.7 MPa, drops to 5.2 MPa as the breakdown cuts 36 cells, and the run goes on. The fluid
+goes where the rock is weakest, so the fractures need not share it evenly. Limitation: a little later
+the cut cells (bulk a residual 1e-6) open a near-zero-stiffness mode and the pressure collapses to
+a few Pa; the run flags it (summary.json `mechanism`, the `compliance_growth` column, a warning: the
+injection compliance dV/dp above 1e3 × the elastic one) and the states beyond are not physical.
+history.csv records, per fracture (lower/middle/upper in y), the opening volume, the crack area and
+the number of softening uncut cells (bond integrity < 0.9) in its slab of the block (half-way to the
+neighbours); with volume control also the pressure and the compliance growth.
 
     make hydraulic-fractures   # bin/fx mpirun -n 2 python3 cases/hydraulic_fractures.py
+    make hydraulic-fractures ARGS="--control volume --volume-step 2e-7"
 """
 
 import sys
