@@ -21,6 +21,7 @@ from rockfrac_fx.loading import Displacement, Face, Fixed, Point
 from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.sphere import get_rule
+from rockfrac_fx.validate import ParameterError
 
 L = 1.0
 COMPRESSION = Curve(xlabel="shortening [mm]", ylabel="compressive force [kN]", x_scale=-1e3, y_scale=-1e-3)
@@ -38,13 +39,18 @@ def off_node_shift(center: np.ndarray, normal: np.ndarray, nodes, h: float) -> f
     return float(shifts[np.argmax(clearance >= 0.9 * clearance.max())])
 
 
-def clear_of_sections(make: Callable[[float], Flaw], nodes, h: float) -> Flaw:
+def clear_of_sections(make: Callable[[float], Flaw], nodes, h: float, option: str) -> Flaw:
     """make(scale) with the scale of its half lengths in 1 ± h/(4a) that keeps the flaw's edge clearest
     of the section centroids of the cells its plane cuts: a cell is cut by a flaw when that centroid
     lies inside, and a centroid right on the edge would be decided by round-off (breaking the scene's
-    symmetry). Numpy on the global grid: the same on every rank."""
-    points, cells = box_points_cells((L, L, L), nodes)
+    symmetry). Numpy on the global grid: the same on every rank. A flaw under a cell across (half
+    length below h/2) is refused, naming `option` (the case's flaw-size option)."""
     flaw = make(1.0)
+    if min(flaw.half_lengths) < h / 2:
+        across = 2 * min(flaw.half_lengths)
+        raise ParameterError(f"{option}: the flaw {flaw.name!r} is {across:.4g} m across, under one cell "
+                             f"({h:.4g} m); use a larger flaw or more nodes")
+    points, cells = box_points_cells((L, L, L), nodes)
     part = cut_tetrahedra(points[cells], flaw.center, flaw.normal)
     uv = flaw.in_plane_coords(part.centroid)
 

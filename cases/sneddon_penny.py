@@ -69,7 +69,7 @@ def main(argv: list[str]) -> int:
     run = Run(scene, args.out, stepper_options(args), fields=[scene.u],
               observables={"pressure": lambda: float(epm.pressure.value),
                            "opening_volume": lambda: 4 * compat.assemble_scalar(volume_form, domain.comm)},
-              parameters={"E": args.E, "nu": args.nu, "p": args.pressure, "a": a, "cells": n},
+              parameters=vars(args) | {"p": args.pressure, "a": a},   # every option: a restart compares them
               load_scale=args.pressure, load_name="pressure",
               checkpoint_every=args.checkpoint_every, restart=args.restart)
     def volumes() -> dict:

@@ -72,7 +72,7 @@ def inclined_flaws(nodes, length: float, angle: float, bridge: tuple[float, floa
                                  f"cube's faces (tips at {tips[0]}, {tips[1]})")
     # half width 0.6 L > L/2: sawed through the whole thickness y
     upper_flaw = clear_of_sections(lambda s: rectangle(upper, normal, up, s * a, 0.6 * L, name="upper"),
-                                   nodes, h)
+                                   nodes, h, option=f"flaw-length = {2 * a}")
     a = upper_flaw.half_lengths[0]
     return [rectangle(lower, normal, up, a, 0.6 * L, name="lower"), upper_flaw]
 

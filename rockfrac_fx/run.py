@@ -107,14 +107,22 @@ class Run:
                          "parameters": self.parameters})
 
     def _load_checkpoint(self, restart: str | Path) -> dict:
-        state = checkpoint.load(self.scene, Path(restart) / "checkpoint")
+        """The checkpoint's state, loaded into the scene once its parameters are found to be ours."""
+        directory = Path(restart) / "checkpoint"
+        try:
+            saved = checkpoint.read_state(directory)["parameters"]
+        except (OSError, ValueError, KeyError, TypeError) as error:   # JSONDecodeError is a ValueError
+            raise ParameterError(f"restart = {str(restart)!r}: unreadable checkpoint ({error})") from None
         now = json.loads(json.dumps(self.parameters, default=json_default))
-        differ = sorted(k for k in set(now) | set(state["parameters"])
-                        if k not in RESTART_FREE and now.get(k) != state["parameters"].get(k))
+        differ = sorted(k for k in set(now) | set(saved)
+                        if k not in RESTART_FREE and now.get(k) != saved.get(k))
         if differ:
             raise ParameterError(f"restart = {str(restart)!r}: its checkpoint was written with other "
                                  f"parameters ({', '.join(differ)})")
-        return state
+        try:
+            return checkpoint.load(self.scene, directory)
+        except (OSError, ValueError, KeyError, IndexError) as error:
+            raise ParameterError(f"restart = {str(restart)!r}: unreadable checkpoint ({error})") from None
 
     def _resume(self, state: dict) -> None:
         self.stepper.fraction, self.stepper.step = state["fraction"], state["step"]

@@ -574,3 +574,30 @@ def test_nan_residual_stops_with_a_report(comm):
     scene.u.interpolate(lambda x: np.vstack([0 * x[0], 0 * x[0], 1.2 * eps0 * x[2]]))
     scene.set_load(0.6)
     assert np.isnan(scene.solver.residual_norm())
+
+
+@pytest.mark.parametrize("change, named", [(["--cells", "3"], "cells"), (["--rtol", "1e-3"], "rtol"),
+                                           ("garbage", "unreadable checkpoint")])
+def test_restart_from_another_run_is_refused(change, named, shared_tmp, comm):
+    """A checkpoint written with other options (another mesh: its arrays would not fit this one), or a
+    damaged one, is refused with the restart named and the differing option or the damage, before any
+    state is loaded; the checkpoint is left as it was."""
+    from cases.sneddon_penny import main
+
+    first = Path(shared_tmp) / "restart_source"
+    if not (first / "checkpoint" / "state.json").exists():
+        assert main(["--cells", "2", "--steps", "2", "--checkpoint-every", "1", "--out", str(first)]) == 0
+    comm.barrier()
+    source = first
+    if change == "garbage":
+        source = Path(shared_tmp) / "restart_damaged"
+        if comm.rank == 0:
+            (source / "checkpoint").mkdir(parents=True, exist_ok=True)
+            (source / "checkpoint" / "state.json").write_text("{not json")
+        comm.barrier()
+        change = []
+    before = (source / "checkpoint" / "state.json").read_bytes()
+    with pytest.raises(ParameterError, match=rf"restart = .*{named}"):
+        main(["--cells", "2", "--steps", "2", *change, "--restart", str(source),
+              "--out", str(Path(shared_tmp) / "restart_target")])
+    assert (source / "checkpoint" / "state.json").read_bytes() == before
