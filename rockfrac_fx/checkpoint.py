@@ -10,7 +10,8 @@ of the element partition (normal, side_b, kind, polygon, area, gap_vector keyed 
 with the input nodes of each cell's vertices so that side_b follows a different local vertex order).
 The caller's dict (step, load fraction, next increment, history rows, parameters with the RNG seeds)
 goes to state.json, together with the solver's force scale (its absolute Newton tolerance) and, under
-volume control, the fluid pressure (an unknown there) and the first step's injection compliance.
+volume control, the fluid pressure (an unknown there), the first step's injection compliance and the
+mechanism flag.
 
 Rank 0 gathers everything into one state-NNNNNN.npz, written to a temporary name and renamed, then
 replaces state.json (which names the npz) the same way, and only then deletes older npz files: a run
@@ -126,6 +127,7 @@ def save(scene, directory: str | os.PathLike, state: dict) -> Path:
         if scene.volume_control is not None:
             meta["pressure"] = float(scene.volume_control.pressure.value)
             meta["initial_compliance"] = float(scene.volume_control.initial_compliance)
+            meta["mechanism"] = scene.volume_control.mechanism
         write_json_atomic(path, meta | state)
         for old in directory.glob("state-*.npz"):
             if old.name != npz:
@@ -173,6 +175,7 @@ def load(scene, directory: str | os.PathLike) -> dict:
         control.pressure.value = state["pressure"]
         control.committed_pressure = state["pressure"]
         control.initial_compliance = state["initial_compliance"]
+        control.mechanism = state["mechanism"]
     return state
 
 

@@ -11,17 +11,19 @@ whose bordered Newton step needs two solves with the same tangent K per iteratio
 
     K z₁ = R,   K z₂ = b,   Δp = (V − bᵀu + bᵀz₁) / bᵀz₂,   Δu = −z₁ + Δp z₂.
 
-bᵀz₂ = bᵀK⁻¹b, the injection compliance dV/dp, stays positive on a snap-back in pressure, where
-pressure control fails: that is the branch this control follows. `VolumeControl` has the
-`NewtonSolver` interface the load stepper uses (`u`, `solve`, `force_scale`) plus the step hooks that
-keep the pressure with the rest of the state.
+bᵀz₂ = bᵀK⁻¹b, the injection compliance dV/dp along the path, is finite and non-zero past the
+pressure peak (negative where the pressure falls as the volume grows, the branch pressure control
+cannot follow) and vanishes only at a volume turning point. `VolumeControl` has the `NewtonSolver`
+interface the load stepper uses (`u`, `solve`, `force_scale`) plus the step hooks that keep the
+pressure with the rest of the state.
 
-A compliance far above the elastic one is no crack: a penny crack's is 16(1 − ν²)a³/(3E) (Sneddon),
-so `mechanism_growth` = 1e3 times the first step's means a tenfold radius, more than any flaw of a few
-cells can reach inside its block. It flags a near-zero-stiffness mode of the cut cells (their bulk is
-a residual; a band of them around a vertex or a floating piece opens almost for free): the first
-committed state beyond it is kept in `mechanism` (volume, pressure, growth), and the pressure after it
-is not physical.
+A compliance far above the elastic one (in magnitude) is no crack: a penny crack's is
+16(1 − ν²)a³/(3E) (Sneddon), so `mechanism_growth` = 1e3 times the first step's means a tenfold
+radius, more than any flaw of a few cells can reach inside its block. It flags a near-zero-stiffness
+mode of the cut cells (their bulk is a residual; a band of them around a vertex or a floating piece
+opens almost for free): the first committed state beyond it is kept in `mechanism` (volume, pressure,
+growth), and the pressure after it is not physical. A smooth pressure peak, where the tangent is
+singular, could trip it too: the flag is a diagnostic, not a proof.
 """
 
 from __future__ import annotations
@@ -56,14 +58,14 @@ class VolumeControl:
         self.total_volume = total_volume
         self.target = 0.0
         self.committed_pressure = float(pressure.value)
-        self.compliance = math.nan           # bᵀK⁻¹b [m³/Pa] of the last iteration
+        self.compliance = math.nan           # bᵀK⁻¹b [m³/Pa] at the last iterate before convergence
         self.initial_compliance = math.nan   # ... of the first committed state
         self.mechanism_growth = mechanism_growth
         self.mechanism: dict | None = None
         v = ufl.TestFunction(self.u.function_space)
         self.L_volume = compat.form(ufl.derivative(volume, self.u, v))
-        self.volume = compat.form(volume)
-        self.load = compat.create_vector(self.L_volume)
+        self.load = compat.create_vector(self.L_volume)          # b with zero Dirichlet rows: K z₂ = b
+        self.load_full = self.load.duplicate()                    # b: the volume's gradient, bᵀu = V
         self.z1, self.z2 = self.load.duplicate(), self.load.duplicate()
         self.ksp = PETSc.KSP().create(self.u.function_space.mesh.comm)
         self.ksp.setOptionsPrefix(newton.prefix)
@@ -76,30 +78,25 @@ class VolumeControl:
     def set_force_scale(self, value: float) -> None:
         self.newton.set_force_scale(value)
 
-    @property
-    def has_secant(self) -> bool:
-        return self.newton.has_secant
-
     def set_load(self, fraction: float) -> None:
         """The injected volume to reach: `fraction` of the total."""
         self.target = fraction * self.total_volume
 
-    def injected_volume(self) -> float:
-        """bᵀu: the opening volume of the pressurised cracks in the current state."""
-        return compat.assemble_scalar(self.volume, self.u.function_space.mesh.comm)
-
     def _assemble_load(self) -> None:
-        """b = ∂V/∂u with zero Dirichlet rows (prescribed displacements do not take fluid)."""
+        """b = ∂V/∂u, whole and with zero Dirichlet rows (a prescribed displacement has no increment)."""
         with self.load.localForm() as local:
             local.set(0.0)
         compat.assemble_vector(self.load, self.L_volume)
+        self.load.copy(self.load_full)
         compat.zero_dirichlet_rows(self.load, self.newton.bcs)
 
     def solve(self, max_iterations: int | None = None, secant: bool = False) -> SolveResult:
         """Bordered Newton (full steps) from the current (u, p); on return they hold the last iterate.
 
-        Converged when ‖R‖ ≤ max(rtol ‖p b‖, the round-off floor of the force scale): the equilibrium
-        residual relative to the fluid load (the constraint, linear, holds after every update)."""
+        Converged when ‖R‖ ≤ max(rtol ‖p b‖, atol, the round-off floor of the force scale): the
+        equilibrium residual relative to the fluid load (the constraint, linear, holds after every
+        update). The force scale grows only with converged pressures: a wild iterate of a failed
+        solve must not loosen the floor of later ones."""
         n, o = self.newton, self.options
         max_iterations = max_iterations or o.max_iterations
         x = compat.petsc_vec(self.u)
@@ -109,18 +106,23 @@ class VolumeControl:
         b_norm = self.load.norm()
         p = float(self.pressure.value)
         iterations = linear = 0
-        reason, ksp_reason = _REASON.ITERATING, 0
+        reason, ksp_reason, at_floor, previous = _REASON.ITERATING, 0, False, math.inf
         while True:
             compat.assemble_residual(R, n.L, n.a, n.bcs, x)
             norm = R.norm()
             load_norm = abs(p) * b_norm
-            n.force_scale = max(n.force_scale, load_norm)
             if not math.isfinite(norm):
                 reason = _REASON.DIVERGED_FNORM_NAN
                 break
-            if iterations > 0 and norm <= max(o.rtol * load_norm, o.atol, o.atol_scale * n.force_scale):
-                reason = _REASON.CONVERGED_FNORM_RELATIVE
+            # as NewtonSolver: a residual that stops falling at the round-off floor of an ill-conditioned
+            # system (stiff penalties beside near-void cut cells) has converged
+            at_floor = iterations > 1 and norm >= previous and norm <= o.floor_scale * n.force_scale
+            if at_floor or (iterations > 0 and
+                            norm <= max(o.rtol * load_norm, o.atol, o.atol_scale * n.force_scale)):
+                reason = _REASON.CONVERGED_FNORM_ABS if at_floor else _REASON.CONVERGED_FNORM_RELATIVE
+                n.force_scale = max(n.force_scale, load_norm)
                 break
+            previous = norm
             if iterations == max_iterations:
                 reason = _REASON.DIVERGED_MAX_IT
                 break
@@ -136,22 +138,23 @@ class VolumeControl:
                 reason = _REASON.DIVERGED_LINEAR_SOLVE
                 break
             self.compliance = self.load.dot(self.z2)      # zero only at a volume turning point
-            if self.compliance == 0.0 or not math.isfinite(self.compliance):
+            if not abs(self.compliance) > 1e-14 * b_norm * self.z2.norm():   # also catches NaN
                 reason = _REASON.DIVERGED_LINEAR_SOLVE
                 break
-            dp = (self.target - self.load.dot(x) + self.load.dot(self.z1)) / self.compliance
+            dp = (self.target - self.load_full.dot(x) + self.load_full.dot(self.z1)) / self.compliance
             x.axpy(-1.0, self.z1)
             x.axpy(dp, self.z2)
             self.u.x.scatter_forward()
             p += dp
             self.pressure.value = p
             iterations += 1
-        return SolveResult(converged=reason > 0, at_floor=False, reason=int(reason), iterations=iterations,
+        return SolveResult(converged=reason > 0, at_floor=at_floor, reason=int(reason), iterations=iterations,
                            linear_iterations=linear, ksp_reason=ksp_reason, residual_norm=float(norm))
 
     def destroy(self) -> None:
-        for obj in (self.ksp, self.load, self.z1, self.z2):
+        for obj in (self.ksp, self.load, self.load_full, self.z1, self.z2):
             obj.destroy()
+        self.newton.destroy()
 
     # StepHooks: the pressure is part of the state the stepper commits and restores ----------------
     def accept(self) -> tuple[bool, str]:
@@ -161,7 +164,7 @@ class VolumeControl:
         self.committed_pressure = float(self.pressure.value)
         if math.isnan(self.initial_compliance):
             self.initial_compliance = self.compliance
-        growth = self.compliance / self.initial_compliance
+        growth = abs(self.compliance / self.initial_compliance)
         if self.mechanism is None and growth > self.mechanism_growth:
             self.mechanism = {"volume": self.target, "pressure": self.committed_pressure,
                               "compliance_growth": growth}

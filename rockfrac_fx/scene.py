@@ -51,8 +51,9 @@ class Scene:
         injected_volume: float | None = None,
     ):
         """injected_volume: volume control [m³ of fluid at the full load] of the pressurised cracks of
-        `epm`, whose pressure is then an unknown (`rockfrac_fx.injection`); None: the load fraction
-        scales the prescribed displacements and the fluid pressure."""
+        `epm`, whose pressure is then an unknown (`rockfrac_fx.injection`; the epm's total pressure
+        is not used); None: the load fraction scales the prescribed displacements and the fluid
+        pressure."""
         self.domain = domain
         self.name = name
         self.space = compat.vector_space(domain)
