@@ -54,6 +54,7 @@ bench: env
 	$(FX) python3 bench/sphere_rules.py
 	$(FX) python3 bench/sneddon_refinement.py
 	$(FX) python3 bench/demo_tradeoffs.py
+	$(FX) python3 bench/hydraulic_controls.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache .ruff_cache

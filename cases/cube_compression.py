@@ -6,6 +6,7 @@ nodes and section centroids, the scene of the options, and the compression curve
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -39,6 +40,25 @@ def off_node_shift(center: np.ndarray, normal: np.ndarray, nodes, h: float) -> f
     return float(shifts[np.argmax(clearance >= 0.9 * clearance.max())])
 
 
+def check_resolves(nodes, across: float, option: str) -> float:
+    """The cell size h = L/(min(nodes) − 1), after checking that the mesh resolves a flaw `across` m
+    across (its smallest extent): a flaw under one cell cuts a cell or none, and no face clearance in
+    cells means anything. The nodes are named first: with the flaw in its range they are the culprit."""
+    h = L / (min(nodes) - 1)
+    if across < h:
+        fewest = math.ceil(1 + L / across)
+        raise ParameterError(f"nodes = {' '.join(map(str, nodes))}: cells of {h:.4g} m are larger than the "
+                             f"flaw ({option}: {across:.4g} m across); use at least {fewest} nodes per axis "
+                             "or a larger flaw")
+    return h
+
+
+def built_half_lengths(flaws: list[Flaw]) -> dict[str, list[float]]:
+    """The half lengths each flaw was built with (adjusted off the section centroids: see
+    clear_of_sections), for summary.json's parameters."""
+    return {f.name: [float(x) for x in f.half_lengths] for f in flaws}
+
+
 def clear_of_sections(make: Callable[[float], Flaw], nodes, h: float, option: str) -> Flaw:
     """make(scale) with the scale of its half lengths in 1 ± h/(4a) that keeps the flaw's edge clearest
     of the section centroids of the cells its plane cuts: a cell is cut by a flaw when that centroid
@@ -48,8 +68,9 @@ def clear_of_sections(make: Callable[[float], Flaw], nodes, h: float, option: st
     flaw = make(1.0)
     if min(flaw.half_lengths) < h / 2:
         across = 2 * min(flaw.half_lengths)
-        raise ParameterError(f"{option}: the flaw {flaw.name!r} is {across:.4g} m across, under one cell "
-                             f"({h:.4g} m); use a larger flaw or more nodes")
+        raise ParameterError(f"nodes = {' '.join(map(str, nodes))}: cells of {h:.4g} m are larger than the "
+                             f"flaw {flaw.name!r} ({option}: {across:.4g} m across); use more nodes or a "
+                             "larger flaw")
     points, cells = box_points_cells((L, L, L), nodes)
     part = cut_tetrahedra(points[cells], flaw.center, flaw.normal)
     uv = flaw.in_plane_coords(part.centroid)

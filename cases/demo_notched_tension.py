@@ -16,7 +16,7 @@ from mpi4py import MPI
 
 from meshes.box import box_mesh
 from rockfrac_fx.case import add_vmib_cut_argument, case_parser, run_case
-from rockfrac_fx.cli import solver_options
+from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.epm.flaws import rectangle
 from rockfrac_fx.epm.method import ElementPartition
@@ -27,16 +27,20 @@ from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.validate import check_finite_range, run_cli
 
 LX, LY, LZ = 0.1, 0.1, 0.2
+MAX_NOTCH = 0.9 * LX
+MAX_STRAIN = 50.0
 
 
 def main(argv: list[str]) -> int:
     p = case_parser(__doc__, out="results/demo", steps=40, nodes=(7, 7, 13))
-    p.add_argument("--notch-depth", type=float, default=0.03, help="notch depth from the x = 0 face [m]")
-    p.add_argument("--max-strain", type=float, default=3.0, help="final mean strain in units of ε_t")
+    checked(p, "--notch-depth", type=float, default=0.03,
+            check=lambda v: check_finite_range("notch-depth", v, low=0.0, high=MAX_NOTCH, low_open=True),
+            help=f"notch depth from the x = 0 face [m], in (0, {MAX_NOTCH:g}] (the block is {LX:g} m deep)")
+    checked(p, "--max-strain", type=float, default=3.0,
+            check=lambda v: check_finite_range("max-strain", v, low=0.0, high=MAX_STRAIN, low_open=True),
+            help=f"final mean strain in units of ε_t, in (0, {MAX_STRAIN:g}]")
     add_vmib_cut_argument(p)
     args = p.parse_args(argv)
-    check_finite_range("notch-depth", args.notch_depth, low=0.0, high=0.9 * LX, low_open=True)
-    check_finite_range("max-strain", args.max_strain, low=0.0, high=50.0, low_open=True)
     params = VMIBParameters()
     hz = LZ / (args.nodes[2] - 1)
 

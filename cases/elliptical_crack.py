@@ -37,47 +37,66 @@ import sys
 import numpy as np
 from mpi4py import MPI
 
-from cases.cube_compression import COMPRESSION, L, clear_of_sections, compression_scene, off_node_shift
+from cases.cube_compression import (
+    COMPRESSION,
+    L,
+    built_half_lengths,
+    check_resolves,
+    clear_of_sections,
+    compression_scene,
+    off_node_shift,
+)
 from rockfrac_fx.case import add_contact_arguments, add_vmib_cut_argument, case_parser, run_case
+from rockfrac_fx.cli import checked
 from rockfrac_fx.epm.flaws import Flaw, dip_vector, ellipse, inclined_normal
 from rockfrac_fx.materials.vmib import VMIB
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
 
+MAX_SEMI_AXIS = 0.45 * L
+
 
 def inclined_ellipse(nodes, a: float, b: float, angle: float) -> Flaw:
     """The elliptical flaw at the cube centre, semi-axis a down the dip (towards +x), b along y."""
+    h = check_resolves(nodes, 2 * min(a, b), f"a = {a}, b = {b}")
     normal, down = inclined_normal(angle, 0.0), dip_vector(angle, 0.0)
     middle = np.full(3, L / 2)
-    h = L / (min(nodes) - 1)
     center = middle + off_node_shift(middle, normal, nodes, h) * normal
     reach = np.array([a * abs(down[0]), b, a * abs(down[2])])
     if np.any(center - reach < 0.5 * h) or np.any(center + reach > L - 0.5 * h):
-        raise ParameterError(f"semi-axes a = {a}, b = {b}: the ellipse reaches within half a cell of the "
-                             "cube's faces")
+        raise ParameterError(f"semi-axes a = {a}, b = {b}: the ellipse reaches within half a cell "
+                             f"({0.5 * h:.4g} m) of the cube's faces; use smaller semi-axes or more nodes")
     return clear_of_sections(lambda s: ellipse(center, normal, down, s * a, s * b, name="ellipse"), nodes, h,
                              option=f"a = {a}, b = {b}")
 
 
 def parser() -> argparse.ArgumentParser:
     p = case_parser(__doc__, out="results/elliptical_crack", steps=210, nodes=(32, 32, 32))
-    p.add_argument("--increment", type=float, default=0.01,
-                   help="shortening per step in units of ε_t·L (the paper's formula: 0.005, elastic "
-                        "throughout; see the module docstring); the total is "
-                        "steps × increment, in (0, 1]")
-    p.add_argument("--a", type=float, default=0.2,
-                   help="semi-axis along the dip (upper/lower tips) [m], L = 1 m")
-    p.add_argument("--b", type=float, default=0.15, help="semi-axis along the strike y (side tips) [m]")
-    p.add_argument("--angle", type=float, default=45.0, help="inclination from horizontal [deg], in [10, 80]")
+    checked(p, "--increment", type=float, default=0.01,
+            check=lambda v: check_finite_range("increment", v, low=0.0, high=1.0, low_open=True),
+            help="shortening per step in units of ε_t·L (the paper's formula: 0.005, elastic "
+                 "throughout; see the module docstring); the total is steps × increment, in (0, 1]")
+    for option, default, what in (("a", 0.2, "along the dip (upper/lower tips)"),
+                                  ("b", 0.15, "along the strike y (side tips)")):
+        checked(p, f"--{option}", type=float, default=default,
+                check=lambda v, o=option: check_finite_range(o, v, low=0.0, high=MAX_SEMI_AXIS,
+                                                             low_open=True),
+                help=f"semi-axis {what} [m], L = 1 m, in (0, {MAX_SEMI_AXIS:g}], 2·min(a, b) at least a cell "
+                     "and the ellipse half a cell inside the cube; built scaled by less than h/(4a) "
+                     "(summary.json: built_half_lengths)")
+    checked(p, "--angle", type=float, default=45.0,
+            check=lambda v: check_finite_range("angle", v, low=10.0, high=80.0),
+            help="inclination from horizontal [deg], in [10, 80]")
     add_contact_arguments(p)
     add_vmib_cut_argument(p)
     return p
 
 
 def check(args: argparse.Namespace) -> None:
+    """The option checks of the parser, for a namespace built otherwise."""
     check_finite_range("increment", args.increment, low=0.0, high=1.0, low_open=True)
-    check_finite_range("a", args.a, low=0.0, high=0.45 * L, low_open=True)
-    check_finite_range("b", args.b, low=0.0, high=0.45 * L, low_open=True)
+    check_finite_range("a", args.a, low=0.0, high=MAX_SEMI_AXIS, low_open=True)
+    check_finite_range("b", args.b, low=0.0, high=MAX_SEMI_AXIS, low_open=True)
     check_finite_range("angle", args.angle, low=10.0, high=80.0)
 
 
@@ -92,7 +111,8 @@ def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
     scene, law, total = build(args)
     return run_case(scene, law, args, title="inclined elliptical crack, uniaxial compression",
-                    load_scale=-total, curve=COMPRESSION)
+                    load_scale=-total, curve=COMPRESSION,
+                    parameters={"built_half_lengths": built_half_lengths(scene.epm.flaws)})
 
 
 if __name__ == "__main__":

@@ -1,17 +1,18 @@
 """Uniaxial compression of a heterogeneous rock cylinder: damage + element partition + Weibull (paper §5).
 
 Scene (paper Table 2, Figs. 15–16): a cylinder H = 2 m, r = 0.5 m (axis z, base at z = 0; default mesh
-57,181 tets, the paper's has 57,153), isotropic scalar damage (DESIGN.md §4) with per-cell Weibull
-fields (paper eq. 12, m = 1): Young's modulus of mean 73.5 GPa and shape a = 5, compressive strength of
-mean 50 MPa and shape a = 4 (independent seeds; keyed by the original cell index, so the rock is the
-same for any number of MPI ranks), ν = 0.25 uniform. The top face moves down by Δd = 3.55e-3 mm per
-step. Cells whose damage reaches D_c are cut by the element partition method along their Mohr–Coulomb
-plane (shear) or normal to the most tensile principal stress (tension), and their faces carry contact
-(frictionless by default, Coulomb with `--friction`). The paper shows scattered damage in the weak
-cells, crack initiation near step 175 (d = 0.621 mm), then a very short, brittle rupture along a shear
-fault. Measured on coarse meshes (docs/case_heterogeneous_cylinder.md): scattered damage, the peak near
-step 200 at 0.47–0.48 σ_c (2.5k–7.9k tets), and a two-step rupture that shatters the middle of the
-specimen rather than one clean fault.
+57,181 tets, the paper's has 57,153), isotropic scalar damage (DESIGN.md §4) with per-cell Weibull fields
+(paper eq. 12, m = 1): Young's modulus of mean 73.5 GPa and shape a = 5, compressive strength of mean 50
+MPa and shape a = 4 (independent seeds; keyed by the original cell index, so the rock is the same for any
+number of MPI ranks; `--weibull-E none --weibull-strength none` makes the rock homogeneous), ν = 0.25
+uniform. The top face moves down by Δd = 3.55e-3 mm per step. Cells whose damage reaches D_c are cut by
+the element partition method along their Mohr–Coulomb plane (shear) or normal to the most tensile
+principal stress (tension), and their faces carry contact (frictionless by default, Coulomb with
+`--friction`). The paper shows scattered damage in the weak cells, crack initiation near step 175 (d =
+0.621 mm), then a very short, brittle rupture along a shear fault. Measured on coarse meshes
+(docs/case_heterogeneous_cylinder.md): scattered damage, the peak near step 200 at 0.47–0.48 σ_c
+(2.5k–7.9k tets), and a two-step rupture that shatters the middle of the specimen rather than one clean
+fault.
 
 Choices where the paper is silent (all options):
 * platens: frictionless rollers (top and bottom hold u_z only; one base vertex pinned in x and y and a
@@ -57,7 +58,18 @@ from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import Displacement, Face, Fixed, Point
 from rockfrac_fx.materials.damage import TENSION_ONSETS, Damage, DamageParameters
 from rockfrac_fx.scene import Scene
-from rockfrac_fx.validate import check_choice, check_finite_range, run_cli
+from rockfrac_fx.validate import (
+    MODULUS_RANGE,
+    MODULUS_WHY,
+    STRESS_RANGE,
+    STRESS_WHY,
+    check_choice,
+    check_finite_range,
+    check_modulus,
+    check_stress,
+    interval,
+    run_cli,
+)
 
 H, R = 2.0, 0.5                    # paper Table 2 [m]
 E_MEAN, NU, SIGMA_C_MEAN = 73.5e9, 0.25, 50.0e6
@@ -76,15 +88,14 @@ def add_options(p: argparse.ArgumentParser) -> None:
     checked(p, "--increment", type=float, default=PAPER_INCREMENT_MM,
             check=lambda v: check_finite_range("increment", v, low=0.0, high=1.0, low_open=True),
             help="top displacement per step [mm], in (0, 1]; total = steps × increment")
-    checked(p, "--E", type=float, default=E_MEAN,
-            check=lambda v: check_finite_range("E", v, low=0.0, low_open=True),
-            help="mean Young's modulus [Pa]")
+    checked(p, "--E", type=float, default=E_MEAN, check=lambda v: check_modulus("E", v),
+            help=f"mean Young's modulus [Pa], in {interval(*MODULUS_RANGE)}: {MODULUS_WHY}")
     checked(p, "--nu", type=float, default=NU,
             check=lambda v: check_finite_range("nu", v, low=0.0, high=0.5, high_open=True),
             help="Poisson's ratio (uniform), in [0, 0.5)")
-    checked(p, "--sigma-c", type=float, default=SIGMA_C_MEAN,
-            check=lambda v: check_finite_range("sigma-c", v, low=0.0, low_open=True),
-            help="mean uniaxial compressive strength [Pa]; σ_t = σ_c/10 with the same multiplier")
+    checked(p, "--sigma-c", type=float, default=SIGMA_C_MEAN, check=lambda v: check_stress("sigma-c", v),
+            help=f"mean uniaxial compressive strength [Pa], in {interval(*STRESS_RANGE)}: {STRESS_WHY}; "
+                 "σ_t = σ_c/10 with the same multiplier")
     add_weibull_arguments(p, stiffness=5.0, strength=4.0)
     add_contact_arguments(p, residual_bulk=RESIDUAL_BULK)
     checked(p, "--platens", default="rollers", check=lambda v: check_choice("platens", v, PLATENS),

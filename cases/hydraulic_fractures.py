@@ -30,6 +30,8 @@ neighbours); with volume control also the pressure and the compliance growth.
     make hydraulic-fractures ARGS="--control volume --volume-step 2e-7"
 """
 
+import argparse
+import math
 import sys
 
 import numpy as np
@@ -47,7 +49,7 @@ from rockfrac_fx.case import (
     damaged_cells,
     run_case,
 )
-from rockfrac_fx.cli import checked, solver_options
+from rockfrac_fx.cli import after_parse, checked, solver_options
 from rockfrac_fx.epm.flaws import disc
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import Face, Fixed
@@ -55,43 +57,50 @@ from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
 from rockfrac_fx.run import log0
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.sphere import get_rule
-from rockfrac_fx.validate import ParameterError, check_choice, check_finite_range, run_cli
+from rockfrac_fx.validate import (
+    STRESS_RANGE,
+    STRESS_WHY,
+    ParameterError,
+    check_choice,
+    check_finite_range,
+    check_stress,
+    interval,
+    run_cli,
+)
 
 LX, LY, LZ = 1.0, 1.5, 1.0
 NAMES = ("lower", "middle", "upper")
 CONTROLS = ("pressure", "volume")
+PRESSURE_STEP, VOLUME_STEP = 75e3, 2e-7      # the defaults of --pressure-step and --volume-step
 
 
 def main(argv: list[str]) -> int:
     p = case_parser(__doc__, out="results/hydraulic_fractures", steps=142, nodes=(30, 44, 30))
-    checked(p, "--pressure-step", type=float, default=75e3,
-            check=lambda v: check_finite_range("pressure-step", v, low=0.0, high=1e8, low_open=True),
-            help="fluid pressure added per step [Pa], in (0, 1e8]")
+    checked(p, "--pressure-step", type=float, default=None, check=lambda v: check_stress("pressure-step", v),
+            help=f"with --control pressure: fluid pressure added per step [Pa], in {interval(*STRESS_RANGE)} "
+                 f"and steps × pressure-step at most {STRESS_RANGE[1]:g}: {STRESS_WHY}; unset: "
+                 f"{PRESSURE_STEP:g}, the paper's")
     checked(p, "--radius", type=float, default=0.15,
             check=lambda v: check_finite_range("radius", v, low=0.0, high=0.45, low_open=True),
-            help="fracture radius [m], in (0, 0.45]")
+            help="fracture radius [m], in (0, 0.45], at least two cells and its edge at least half a cell "
+                 "from the x and z faces")
     checked(p, "--spacing", type=float, default=0.2,
             check=lambda v: check_finite_range("spacing", v, low=0.0, high=0.7, low_open=True),
-            help="distance between neighbouring fractures along the well [m], in (0, 0.7]")
+            help="distance between neighbouring fractures along the well [m], in (0, 0.7], at least two "
+                 "cell layers, the outer fractures at least a cell layer inside the y faces")
     checked(p, "--control", default="pressure", check=lambda v: check_choice("control", v, CONTROLS),
             help="what the steps prescribe: pressure (the fluid pressure, as the paper) or volume (the "
                  "injected fluid volume; the pressure is then an unknown, so the run follows its drop at "
                  "breakdown)")
-    checked(p, "--volume-step", type=float, default=2e-7,
+    checked(p, "--volume-step", type=float, default=None,
             check=lambda v: check_finite_range("volume-step", v, low=0.0, high=1.0, low_open=True),
             help="with --control volume: fluid volume injected per step into all fractures together [m³], "
-                 "in (0, 1]")
+                 f"in (0, 1]; unset: {VOLUME_STEP:g}")
     add_contact_arguments(p)
     add_vmib_cut_argument(p)
+    after_parse(p, check_control)
     args = p.parse_args(argv)
-    hx, hy, hz = grid_spacing((LX, LY, LZ), args.nodes)
-    planes = [mid_layer(LY / 2 + k * args.spacing, hy) for k in (-1, 0, 1)]
-    if min(np.diff(planes)) < 2 * hy:
-        raise ParameterError(f"spacing = {args.spacing}: fractures less than two cell layers "
-                             f"({2 * hy:.4g} m) apart; use a larger spacing or more nodes along y")
-    if args.radius < 2 * max(hx, hz):
-        raise ParameterError(f"radius = {args.radius}: under two cells ({2 * max(hx, hz):.4g} m) across; "
-                             "use a larger radius or more nodes along x and z")
+    planes = fracture_planes(args.nodes, args.radius, args.spacing)
 
     domain = box_mesh(MPI.COMM_WORLD, (LX, LY, LZ), tuple(args.nodes))
     flaws = [disc((LX / 2, y, LZ / 2), (0, 1, 0), args.radius, axis=(1, 0, 0), pressurised=True, name=name)
@@ -132,6 +141,74 @@ def main(argv: list[str]) -> int:
                           "cells opened a mechanism; the states beyond are not physical"
                           .format(**control.mechanism))
     return code
+
+
+def check_control(args: argparse.Namespace) -> None:
+    """A step option of the other control would be silently ignored: refuse it. Then the unset step
+    options take their defaults (both, as before: summary.json and restarts compare them)."""
+    unused = {"pressure": ("volume-step", args.volume_step), "volume": ("pressure-step", args.pressure_step)}
+    option, value = unused[args.control]
+    if value is not None:
+        raise ParameterError(f"{option} = {value!r}: --control {args.control} does not use it (it is for "
+                             f"--control {'volume' if args.control == 'pressure' else 'pressure'})")
+    args.pressure_step = PRESSURE_STEP if args.pressure_step is None else args.pressure_step
+    args.volume_step = VOLUME_STEP if args.volume_step is None else args.volume_step
+    if args.control == "pressure":
+        final = args.steps * args.pressure_step
+        if final > STRESS_RANGE[1]:
+            raise ParameterError(f"pressure-step = {args.pressure_step!r}, steps = {args.steps}: the final "
+                                 f"pressure steps × pressure-step = {final:g} Pa must be in "
+                                 f"{interval(*STRESS_RANGE)} Pa: {STRESS_WHY}")
+
+
+def fracture_planes(nodes, radius: float, spacing: float) -> list[float]:
+    """The fracture planes y (mid-layer) of the options, checked against the mesh: the fractures at least
+    two cell layers apart and the outer ones at least one cell layer inside the y faces (rollers; else
+    their cut cells touch the face), the discs at least two cells across and their edge at least half a
+    cell from the x and z faces (the rule of cases/elliptical_crack.py). Where no radius or no spacing
+    could pass on this mesh, the nodes are named."""
+    hx, hy, hz = grid_spacing((LX, LY, LZ), nodes)
+    h = max(hx, hz)
+    # radius ≥ 2h and radius + h/2 ≤ L/2 (L = LX = LZ) need h ≤ L/5
+    if 2.5 * h > min(LX, LZ) / 2:
+        fewest = math.ceil(1 + 5 * max(LX, LZ) / min(LX, LZ))
+        raise ParameterError(f"nodes (x, z) = {nodes[0]}, {nodes[2]}: cells of {h:.4g} m leave no "
+                             "fracture radius two cells across with its edge half a cell inside the x and z "
+                             f"faces; use at least {fewest} nodes along x and z")
+    if radius < 2 * h:
+        raise ParameterError(f"radius = {radius}: under two cells ({2 * h:.4g} m) across; use radius ≥ "
+                             f"{_up(2 * h)} m or more nodes along x and z")
+    largest = min(LX / 2 - hx / 2, LZ / 2 - hz / 2)
+    if radius > largest:
+        edge = min(LX, LZ) / 2 - radius
+        raise ParameterError(f"radius = {radius}: the disc's edge is {edge:.4g} m from the x and z faces "
+                             f"(rollers), within half a cell ({h / 2:.4g} m); use radius ≤ "
+                             f"{_down(largest)} m or more nodes along x and z")
+    # two layers between neighbours and the outer planes (mid-layers, ≥ 1.5 hy from the faces) a layer
+    # inside: the middle plane is within hy/2 of LY/2, so 1.5 hy + 2 hy ≤ LY/2 + hy/2, i.e. hy ≤ LY/6
+    if 6 * hy > LY:
+        raise ParameterError(f"nodes (y) = {nodes[1]}: cell layers of {hy:.4g} m leave no spacing with the "
+                             "fractures two layers apart and the outer ones a layer inside the y faces; use "
+                             "at least 7 nodes along y")
+    planes = [mid_layer(LY / 2 + k * spacing, hy) for k in (-1, 0, 1)]
+    if min(np.diff(planes)) < 2 * hy:
+        raise ParameterError(f"spacing = {spacing}: fractures less than two cell layers "
+                             f"({2 * hy:.4g} m) apart; use a larger spacing or more nodes along y")
+    if min(planes[0], LY - planes[2]) < hy:
+        raise ParameterError(f"spacing = {spacing}: the outer fractures (y = {planes[0]:.4g} and "
+                             f"{planes[2]:.4g} m) lie in the cell layers at the y faces (rollers), within "
+                             f"one cell ({hy:.4g} m) of them; use spacing ≤ {_down(LY / 2 - hy - 1e-9)} m "
+                             "or more nodes along y")
+    return planes
+
+
+def _down(x: float) -> str:
+    """x rounded down to 4 decimals, as a bound to suggest (rounding up could suggest a refused value)."""
+    return f"{math.floor(x * 1e4) / 1e4:g}"
+
+
+def _up(x: float) -> str:
+    return f"{math.ceil(x * 1e4) / 1e4:g}"
 
 
 def slabs(domain, planes: list[float]) -> list[fem.Function]:

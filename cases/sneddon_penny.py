@@ -20,7 +20,7 @@ from mpi4py import MPI
 
 from meshes.box import box_mesh
 from rockfrac_fx import compat
-from rockfrac_fx.cli import add_common_arguments, solver_options, stepper_options
+from rockfrac_fx.cli import add_common_arguments, checked, solver_options, stepper_options
 from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.epm.flaws import disc
 from rockfrac_fx.epm.method import ElementPartition
@@ -29,7 +29,24 @@ from rockfrac_fx.materials.elastic import Elastic
 from rockfrac_fx.mesh_check import check_mesh
 from rockfrac_fx.run import Run, log0
 from rockfrac_fx.scene import Scene
-from rockfrac_fx.validate import check_finite_range, check_int_range, run_cli
+from rockfrac_fx.validate import (
+    MODULUS_RANGE,
+    MODULUS_WHY,
+    STRESS_RANGE,
+    STRESS_WHY,
+    check_finite_range,
+    check_int_range,
+    check_modulus,
+    check_stress,
+    interval,
+    run_cli,
+)
+
+MAX_CELLS = 400
+# a scale-free problem; beyond these the mesh coordinates and the opening volume (∝ a³) leave the
+# range where the solver's tolerances mean anything
+RADIUS_RANGE = (1e-3, 1e3)
+RADIUS_WHY = "a millimetre flaw to a kilometre fracture"
 
 
 def sneddon_volume(E: float, nu: float, p: float, a: float) -> float:
@@ -38,17 +55,22 @@ def sneddon_volume(E: float, nu: float, p: float, a: float) -> float:
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False,
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_common_arguments(ap, out="results/sneddon_penny", rule=None, steps=1)
-    ap.add_argument("--cells", type=int, default=12, help="cells per 4 radii along x and y")
-    ap.add_argument("--E", type=float, default=30.5e9, help="Young's modulus [Pa]")
-    ap.add_argument("--nu", type=float, default=0.2, help="Poisson's ratio")
-    ap.add_argument("--pressure", type=float, default=1.0e6, help="fluid pressure p [Pa]")
-    ap.add_argument("--radius", type=float, default=1.0, help="crack radius a [m]")
+    checked(ap, "--cells", type=int, default=12, check=lambda v: check_int_range("cells", v, 2, MAX_CELLS),
+            help=f"cells per 4 radii along x and y, in {interval(2, MAX_CELLS)}")
+    checked(ap, "--E", type=float, default=30.5e9, check=lambda v: check_modulus("E", v),
+            help=f"Young's modulus [Pa], in {interval(*MODULUS_RANGE)}: {MODULUS_WHY}")
+    checked(ap, "--nu", type=float, default=0.2,
+            check=lambda v: check_finite_range("nu", v, low=0.0, high=0.5, high_open=True),
+            help="Poisson's ratio, in [0, 0.5)")
+    checked(ap, "--pressure", type=float, default=1.0e6, check=lambda v: check_stress("pressure", v),
+            help=f"fluid pressure p [Pa], in {interval(*STRESS_RANGE)}: {STRESS_WHY}")
+    checked(ap, "--radius", type=float, default=1.0,
+            check=lambda v: check_finite_range("radius", v, *RADIUS_RANGE, hint=f" m: {RADIUS_WHY}"),
+            help=f"crack radius a [m], in {interval(*RADIUS_RANGE)}: {RADIUS_WHY} (the block is 4a)")
     args = ap.parse_args(argv)
-    check_int_range("cells", args.cells, low=2, high=400)
-    check_finite_range("pressure", args.pressure, low=0.0, low_open=True)
-    check_finite_range("radius", args.radius, low=0.0, low_open=True)
     law = Elastic(args.E, args.nu)
     a, n = args.radius, args.cells
     L = 4 * a

@@ -17,6 +17,7 @@ fully softened cell); the flaw planes are put half a cell off the grid's node pl
     make two-horizontal-cracks   # bin/fx mpirun -n 2 python3 cases/two_horizontal_cracks.py
 """
 
+import math
 import sys
 
 from mpi4py import MPI
@@ -35,6 +36,31 @@ from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
 L = 1.0
 
 
+def crack_planes(nodes, length: float, overlap: float, spacing: float) -> list[float]:
+    """The crack planes z (mid-layer) of the options, checked against each other and the mesh: the mesh
+    resolves a crack (a cell along y no longer than it), the overlap is at most the length (the lower
+    crack stays on the −y side, the upper on the +y side), the outer tips stay a cell inside the block,
+    the planes lie in different cell layers."""
+    _, hy, hz = grid_spacing((L, L, L), nodes)
+    if hy > length:
+        fewest = math.ceil(1 + L / length)
+        raise ParameterError(f"nodes (y) = {nodes[1]}: cells of {hy:.4g} m along y are longer than the "
+                             f"cracks (length = {length} m); use at least {fewest} nodes along y or longer "
+                             "cracks")
+    if overlap > length:
+        raise ParameterError(f"overlap = {overlap}, length = {length}: the overlap must be at most the crack "
+                             "length (a longer one puts the lower crack on the +y side of the upper one)")
+    if length - overlap / 2 > L / 2 - hy:
+        raise ParameterError(f"length = {length}, overlap = {overlap}: the outer tips must stay a cell "
+                             f"inside the block (length − overlap/2 ≤ {L / 2 - hy:.4g} m with cells of "
+                             f"{hy:.4g} m); use shorter cracks, a larger overlap or more nodes along y")
+    planes = [mid_layer(L / 2 + sign * spacing / 2, hz) for sign in (-1, 1)]
+    if planes[1] - planes[0] < hz:
+        raise ParameterError(f"spacing = {spacing}: both cracks fall in one cell layer of height "
+                             f"{hz:.4g} m; use spacing ≥ {hz:.4g} m or more nodes along z")
+    return planes
+
+
 def main(argv: list[str]) -> int:
     p = case_parser(__doc__, out="results/two_horizontal_cracks", steps=120, nodes=(12, 24, 34))
     checked(p, "--increment", type=float, default=0.025,
@@ -42,10 +68,12 @@ def main(argv: list[str]) -> int:
             help="top displacement per step in units of ε_t·L, in (0, 1]")
     checked(p, "--length", type=float, default=0.3,
             check=lambda v: check_finite_range("length", v, low=0.0, high=0.45, low_open=True),
-            help="crack length along y [m], in (0, 0.45]")
+            help="crack length along y [m], in (0, 0.45], at least a cell along y, and length − overlap/2 "
+                 "at most 0.5 m less a cell (the outer tips a cell inside the block)")
     checked(p, "--overlap", type=float, default=0.1,
             check=lambda v: check_finite_range("overlap", v, low=-0.3, high=0.3),
-            help="overlap of the inner tips along y [m] (negative: a gap), in [-0.3, 0.3]")
+            help="overlap of the inner tips along y [m] (negative: a gap), in [-0.3, 0.3] and at most "
+                 "--length (a longer overlap would put the cracks on each other's side)")
     checked(p, "--spacing", type=float, default=0.1,
             check=lambda v: check_finite_range("spacing", v, low=0.0, high=0.5, low_open=True),
             help="vertical distance between the crack planes [m], in (0, 0.5]")
@@ -53,16 +81,8 @@ def main(argv: list[str]) -> int:
     add_vmib_cut_argument(p)
     args = p.parse_args(argv)
     params = VMIBParameters()
-    _, hy, hz = grid_spacing((L, L, L), args.nodes)
+    planes = crack_planes(args.nodes, args.length, args.overlap, args.spacing)
     half = args.length / 2
-    if args.length - args.overlap / 2 > L / 2 - hy:
-        raise ParameterError(f"length = {args.length}, overlap = {args.overlap}: the outer tips must stay a "
-                             f"cell inside the block (length − overlap/2 ≤ {L / 2 - hy:.4g} m)")
-
-    planes = [mid_layer(L / 2 + sign * args.spacing / 2, hz) for sign in (-1, 1)]
-    if planes[1] - planes[0] < hz:
-        raise ParameterError(f"spacing = {args.spacing}: both cracks fall in one cell layer of height "
-                             f"{hz:.4g} m; use spacing ≥ {hz:.4g} m or more nodes along z")
 
     domain = box_mesh(MPI.COMM_WORLD, (L, L, L), tuple(args.nodes))
     flaws = [rectangle((L / 2, L / 2 + sign * (half - args.overlap / 2), z), (0, 0, 1), (0, 1, 0), half, L,

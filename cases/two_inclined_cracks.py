@@ -43,33 +43,60 @@ import sys
 import numpy as np
 from mpi4py import MPI
 
-from cases.cube_compression import COMPRESSION, L, clear_of_sections, compression_scene, off_node_shift
+from cases.cube_compression import (
+    COMPRESSION,
+    L,
+    built_half_lengths,
+    check_resolves,
+    clear_of_sections,
+    compression_scene,
+    off_node_shift,
+)
 from rockfrac_fx.case import add_contact_arguments, add_vmib_cut_argument, case_parser, run_case
+from rockfrac_fx.cli import checked
 from rockfrac_fx.epm.flaws import Flaw, dip_vector, inclined_normal, rectangle
 from rockfrac_fx.materials.vmib import VMIB
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
+
+MAX_FLAW_LENGTH = 0.8 * L
+MAX_BRIDGE = 0.8 * L
 
 
 def inclined_flaws(nodes, length: float, angle: float, bridge: tuple[float, float]) -> list[Flaw]:
     """The two parallel through-thickness flaws, point-symmetric about the cube centre; `bridge` is
     (Δx, Δz) from the lower flaw's inner (upper) tip to the upper flaw's inner (lower) tip. The planes
     are moved off the mesh nodes (less than half a cell) and the length adjusted (less than half a
-    cell) so no section centroid lies on a flaw tip."""
+    cell) so no section centroid lies on a flaw tip. Refused: a mesh that does not resolve the flaws,
+    an upper flaw whose centre is not above the lower one's, a flaw within half a cell of the cube's
+    faces, flaws that overlap along the dip with their planes under a cell apart (they would cut the
+    same cells: interpenetrating)."""
     a = length / 2
+    h = check_resolves(nodes, length, f"flaw-length = {length}")
     normal = inclined_normal(angle, 180.0)        # dips towards −x: rises towards +x
     up = -dip_vector(angle, 180.0)                # up-dip unit vector (cos, 0, sin)
+    geometry = f"bridge = ({bridge[0]:g}, {bridge[1]:g}), flaw-length = {length}"
+    rise = bridge[1] + length * up[2]             # the upper flaw's centre above the lower one's
+    if rise <= 0:
+        raise ParameterError(f"{geometry}: the upper flaw's centre lies {-rise:.4g} m below the lower one's "
+                             "(DZ + flaw-length·sin(angle) must be > 0: the upper flaw above the lower one)")
     half = np.array([bridge[0], 0.0, bridge[1]]) / 2
     middle = np.full(3, L / 2)
     upper = middle + half + a * up                # the inner tips at middle ∓ half
-    h = L / (min(nodes) - 1)
     upper = upper + off_node_shift(upper, normal, nodes, h) * normal
     lower = 2 * middle - upper                    # the 180° rotation about the y axis through the middle
     for name, c in (("lower", lower), ("upper", upper)):
         if np.any(c - a * np.abs(up) < 0.5 * h) or np.any(c + a * np.abs(up) > L - 0.5 * h):
             tips = [np.round(c - a * up, 4).tolist(), np.round(c + a * up, 4).tolist()]
-            raise ParameterError(f"bridge/flaw-length: the {name} flaw reaches within half a cell of the "
-                                 f"cube's faces (tips at {tips[0]}, {tips[1]})")
+            raise ParameterError(f"bridge/flaw-length: the {name} flaw reaches within half a cell "
+                                 f"({0.5 * h:.4g} m) of the cube's faces (tips at {tips[0]}, {tips[1]}); use "
+                                 "a shorter flaw, another bridge or more nodes")
+    offset = upper - lower
+    apart, along = abs(float(offset @ normal)), float(offset @ up)
+    if abs(along) < length and apart < h:
+        raise ParameterError(f"{geometry}: the flaws overlap along the dip ({length - abs(along):.4g} m) "
+                             f"with their planes {apart:.4g} m apart, under a cell ({h:.4g} m): they would "
+                             "cut the same cells")
     # half width 0.6 L > L/2: sawed through the whole thickness y
     upper_flaw = clear_of_sections(lambda s: rectangle(upper, normal, up, s * a, 0.6 * L, name="upper"),
                                    nodes, h, option=f"flaw-length = {2 * a}")
@@ -77,28 +104,42 @@ def inclined_flaws(nodes, length: float, angle: float, bridge: tuple[float, floa
     return [rectangle(lower, normal, up, a, 0.6 * L, name="lower"), upper_flaw]
 
 
+def check_bridge(values: list[float]) -> list[float]:
+    for name, value in zip(("bridge DX", "bridge DZ"), values, strict=True):
+        check_finite_range(name, value, low=-MAX_BRIDGE, high=MAX_BRIDGE)
+    return values
+
+
 def parser() -> argparse.ArgumentParser:
     p = case_parser(__doc__, out="results/two_inclined_cracks", steps=120, nodes=(26, 26, 26))
-    p.add_argument("--increment", type=float, default=0.02,
-                   help="shortening per step in units of ε_t·L (the paper's formula: 0.002, elastic "
-                        "throughout; see the module docstring); the total is "
-                        "steps × increment, in (0, 1]")
-    p.add_argument("--flaw-length", type=float, default=0.2, help="flaw length 2a along its dip [m], L = 1 m")
-    p.add_argument("--angle", type=float, default=45.0,
-                   help="flaw inclination from horizontal [deg], in [10, 80]")
-    p.add_argument("--bridge", type=float, nargs=2, default=[0.0, 0.2], metavar=("DX", "DZ"),
-                   help="from the lower flaw's inner tip to the upper flaw's inner tip [m]")
+    checked(p, "--increment", type=float, default=0.02,
+            check=lambda v: check_finite_range("increment", v, low=0.0, high=1.0, low_open=True),
+            help="shortening per step in units of ε_t·L (the paper's formula: 0.002, elastic "
+                 "throughout; see the module docstring); the total is steps × increment, in (0, 1]")
+    checked(p, "--flaw-length", type=float, default=0.2,
+            check=lambda v: check_finite_range("flaw-length", v, low=0.0, high=MAX_FLAW_LENGTH,
+                                               low_open=True),
+            help=f"flaw length 2a along its dip [m], L = 1 m, in (0, {MAX_FLAW_LENGTH:g}] and at least a "
+                 "cell; built adjusted by less than half a cell (summary.json: built_half_lengths)")
+    checked(p, "--angle", type=float, default=45.0,
+            check=lambda v: check_finite_range("angle", v, low=10.0, high=80.0),
+            help="flaw inclination from horizontal [deg], in [10, 80]")
+    checked(p, "--bridge", type=float, nargs=2, default=[0.0, 0.2], metavar=("DX", "DZ"), check=check_bridge,
+            help=f"from the lower flaw's inner tip to the upper flaw's inner tip [m], each in "
+                 f"[{-MAX_BRIDGE:g}, {MAX_BRIDGE:g}]; the upper flaw's centre above the lower one's "
+                 "(DZ + flaw-length·sin(angle) > 0), both half a cell inside the cube, and flaws that "
+                 "overlap along the dip at least a cell apart")
     add_contact_arguments(p)
     add_vmib_cut_argument(p)
     return p
 
 
 def check(args: argparse.Namespace) -> None:
+    """The option checks of the parser, for a namespace built otherwise."""
     check_finite_range("increment", args.increment, low=0.0, high=1.0, low_open=True)
-    check_finite_range("flaw-length", args.flaw_length, low=0.0, high=0.8 * L, low_open=True)
+    check_finite_range("flaw-length", args.flaw_length, low=0.0, high=MAX_FLAW_LENGTH, low_open=True)
     check_finite_range("angle", args.angle, low=10.0, high=80.0)
-    for name, value in zip(("bridge DX", "bridge DZ"), args.bridge, strict=True):
-        check_finite_range(name, value, low=-0.8 * L, high=0.8 * L)
+    check_bridge(args.bridge)
 
 
 def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Scene, VMIB, float]:
@@ -111,8 +152,10 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Sc
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
     scene, law, total = build(args)
+    built = built_half_lengths(scene.epm.flaws)
     return run_case(scene, law, args, title="two inclined cracks, uniaxial compression", load_scale=-total,
-                    curve=COMPRESSION)
+                    curve=COMPRESSION, parameters={"built_half_lengths": built,
+                                                   "built_flaw_length": 2 * built["upper"][0]})
 
 
 if __name__ == "__main__":

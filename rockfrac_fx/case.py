@@ -87,16 +87,25 @@ def contact(args: argparse.Namespace) -> ContactParameters:
 MAX_WEIBULL_SHAPE = 1e4
 
 
+HOMOGENEOUS = "none"
+
+
+def weibull_shape(text: str) -> float | None:
+    """The value of --weibull-E / --weibull-strength: a number, or `none` (homogeneous) as None."""
+    return None if text.strip().lower() == HOMOGENEOUS else float(text)
+
+
 def add_weibull_arguments(p: argparse.ArgumentParser, stiffness: float | None,
                           strength: float | None) -> None:
-    """`--weibull-E`, `--weibull-strength` (Weibull shapes a; None: homogeneous) and their seeds, read by
-    `damage_parameters`."""
+    """`--weibull-E`, `--weibull-strength` (Weibull shapes a; `none`, stored as None: homogeneous) and
+    their seeds, read by `damage_parameters`."""
     for option, default, what in (("weibull-E", stiffness, "the stiffness"),
                                   ("weibull-strength", strength, "σ_c and σ_t (one multiplier)")):
-        checked(p, f"--{option}", type=float, default=default,
-                check=lambda v, o=option: check_finite_range(o, v, low=1.0, high=MAX_WEIBULL_SHAPE),
-                help=f"Weibull shape a of {what}, in [1, {MAX_WEIBULL_SHAPE:g}] (large: nearly uniform; "
-                     "unset: homogeneous)")
+        checked(p, f"--{option}", type=weibull_shape, default=default,
+                check=lambda v, o=option: None if v is None else check_finite_range(
+                    o, v, low=1.0, high=MAX_WEIBULL_SHAPE, hint=f", or {HOMOGENEOUS} (homogeneous)"),
+                help=f"Weibull shape a of {what}, in [1, {MAX_WEIBULL_SHAPE:g}] (large: nearly uniform), or "
+                     f"{HOMOGENEOUS}: homogeneous (the mean value in every cell)")
     checked(p, "--seed-E", type=int, default=1, check=lambda v: check_int_range("seed-E", v, low=0),
             help="random seed of the stiffness field")
     checked(p, "--seed-strength", type=int, default=2,

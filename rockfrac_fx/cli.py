@@ -6,7 +6,9 @@ one-line message naming the option, the value and the allowed range (`validate.r
 
 `add_common_arguments` also makes the parser strict (`strict`): no abbreviated options, and argparse's
 own errors (unknown options, a value that does not parse) raise instead of printing the usage, so they
-too reach the user as one line. Options added with `checked` run their check as soon as they are parsed.
+too reach the user as one line. Options added with `checked` run their check as soon as they are parsed;
+checks that involve several options (`after_parse`: e.g. --checkpoint-every at most --steps) run once
+the whole command line is parsed, still before any mesh is built.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from rockfrac_fx.validate import (
     check_finite_range,
     check_int_range,
     check_output_dir,
+    check_restart_target,
+    interval,
     parameter_errors,
 )
 
@@ -66,6 +70,33 @@ def checked(p: argparse.ArgumentParser | argparse._ArgumentGroup, *flags: str,
     return p.add_argument(*flags, action=Checked, check=check, **kwargs)
 
 
+def after_parse(p: argparse.ArgumentParser, check: Callable[[argparse.Namespace], None]) -> None:
+    """Run `check(args)` at the end of every p.parse_args / p.parse_known_args, once all options (and
+    their defaults) are in `args`: for a rule that involves several options. It raises ParameterError
+    like the per-option checks (run_cli: one line, exit 2). Checks run in the order they were added."""
+    checks = p.__dict__.get("_after_parse")
+    if checks is None:
+        checks = p._after_parse = []
+        parse = p.parse_known_args        # the class's method, bound to p
+
+        def parse_known_args(args=None, namespace=None):
+            namespace, extras = parse(args, namespace)
+            for c in checks:
+                c(namespace)
+            return namespace, extras
+
+        p.parse_known_args = parse_known_args     # parse_args calls self.parse_known_args
+    checks.append(check)
+
+
+def check_common(args: argparse.Namespace) -> None:
+    """The common options' rules across options: a checkpoint interval that is reached, and a restart
+    that does not overwrite another run's outputs."""
+    check_int_range("checkpoint-every", args.checkpoint_every, 0, args.steps,
+                    hint=f" (steps = {args.steps}: a larger K never writes a checkpoint)")
+    check_restart_target("out", args.out, args.restart)
+
+
 def check_rule(name: str) -> str:
     with parameter_errors("rule"):
         get_rule(name)
@@ -91,13 +122,15 @@ def add_common_arguments(p: argparse.ArgumentParser, out: str, rule: str | None 
                      "more accurate and isotropic, slower")
     checked(p, "--steps", type=int, default=steps,
             check=lambda v: check_int_range("steps", v, 1, MAX_STEPS),
-            help="nominal number of load steps (the largest increment is 1/steps of the load)")
+            help=f"nominal number of load steps (the largest increment is 1/steps of the load), in "
+                 f"{interval(1, MAX_STEPS)}")
     checked(p, "--min-step", type=float, default=1 / 64,
             check=lambda v: check_finite_range("min-step", v, low=0.0, high=1.0, low_open=True),
             help="smallest increment as a fraction of the nominal one (cut-back floor), in (0, 1]")
     checked(p, "--max-new-broken", type=int, default=None,
             check=lambda v: check_int_range("max-new-broken", v, low=0),
-            help="cells allowed to break in one step before the step is cut back (default: no bound)")
+            help="cells allowed to break in one step before the step is cut back, in [0, inf) (default: no "
+                 "bound)")
     checked(p, "--linear-solver", default="lu",
             check=lambda v: check_choice("linear-solver", v, LINEAR_SOLVERS),
             help=f"one of {', '.join(LINEAR_SOLVERS)} (lu: robust, small meshes; gmres: large meshes, "
@@ -115,10 +148,13 @@ def add_common_arguments(p: argparse.ArgumentParser, out: str, rule: str | None 
             help="Newton iterations before a cut-back, in [1, 1000]")
     checked(p, "--checkpoint-every", type=int, default=0,
             check=lambda v: check_int_range("checkpoint-every", v, low=0),
-            help="write the full state to OUT/checkpoint every K steps (0: never), for --restart")
+            help="write the full state to OUT/checkpoint every K steps (0: never), for --restart; in [0, "
+                 "steps]")
     checked(p, "--restart", default=None, check=check_restart,
             help="resume from the checkpoint of this previous run's output directory (same options; "
-                 "pass the same --out to keep appending to its history.csv)")
+                 "pass the same --out to keep appending to its history.csv; another --out must be new or "
+                 "empty: a restart never overwrites another run's history.csv and summary.json)")
+    after_parse(p, check_common)
 
 
 def solver_options(args: argparse.Namespace) -> SolverOptions:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import math
 import os
 import sys
@@ -25,10 +26,22 @@ class ParameterError(ValueError):
     """A parameter outside its allowed range (or of the wrong type)."""
 
 
+def _bound(value) -> str:
+    """An interval end as printed: integers as integers (1000000, not 1e+06), reals with %g."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
+    return f"{value:g}"
+
+
 def _interval(low, high, low_open, high_open) -> str:
-    lo = "-inf" if low is None else f"{low:g}"
-    hi = "inf" if high is None else f"{high:g}"
+    lo = "-inf" if low is None else _bound(low)
+    hi = "inf" if high is None else _bound(high)
     return f"{'(' if low_open or low is None else '['}{lo}, {hi}{')' if high_open or high is None else ']'}"
+
+
+def interval(low, high, low_open: bool = False, high_open: bool = False) -> str:
+    """The allowed range as the checks print it, for help texts: interval(1, 10**6) == "[1, 1000000]"."""
+    return _interval(low, high, low_open, high_open)
 
 
 def check_finite_range(name: str, value: Any, low: float | None = None, high: float | None = None,
@@ -46,14 +59,34 @@ def check_finite_range(name: str, value: Any, low: float | None = None, high: fl
     return v
 
 
-def check_int_range(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:
+def check_int_range(name: str, value: Any, low: int | None = None, high: int | None = None,
+                    hint: str = "") -> int:
     """An integer in [low, high]."""
     allowed = _interval(low, high, False, False)
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ParameterError(f"{name} = {value!r}: must be an integer in {allowed}")
+        raise ParameterError(f"{name} = {value!r}: must be an integer in {allowed}{hint}")
     if (low is not None and value < low) or (high is not None and value > high):
-        raise ParameterError(f"{name} = {value!r}: must be an integer in {allowed}")
+        raise ParameterError(f"{name} = {value!r}: must be an integer in {allowed}{hint}")
     return value
+
+
+# Physical ranges of material constants and loads [Pa]. Beyond them there is no rock, and the solver's
+# arithmetic breaks down: at E = 1e300 the residual norms overflow to inf, at 1e-300 the strains σ/E
+# underflow, and both end as NaN or as a solver failure (exit 3) instead of a message.
+MODULUS_RANGE = (1e6, 1e13)
+MODULUS_WHY = "from soft soil (1 MPa) to ten times diamond (10 TPa)"
+STRESS_RANGE = (1e3, 1e10)
+STRESS_WHY = "from 1 kPa to twenty times the strongest rock's compressive strength (10 GPa)"
+
+
+def check_modulus(name: str, value: Any) -> float:
+    """A Young's modulus [Pa] in MODULUS_RANGE."""
+    return check_finite_range(name, value, *MODULUS_RANGE, hint=f" Pa: {MODULUS_WHY}")
+
+
+def check_stress(name: str, value: Any) -> float:
+    """A strength or a fluid pressure [Pa] in STRESS_RANGE."""
+    return check_finite_range(name, value, *STRESS_RANGE, hint=f" Pa: {STRESS_WHY}")
 
 
 def check_choice(name: str, value: Any, allowed: Iterable[str]) -> str:
@@ -65,10 +98,16 @@ def check_choice(name: str, value: Any, allowed: Iterable[str]) -> str:
 
 def check_output_dir(name: str, value: Any) -> str:
     """A directory to write results to: an existing directory we may write to, or a path that can be
-    created (nothing in its way is a file). Nothing is created here."""
+    created (nothing in its way is a file), inside the directories shared with the host when bin/fx
+    runs in the root filesystem ($ROCKFRAC_SHARED_DIRS). Nothing is created here."""
     if not isinstance(value, str | os.PathLike) or not str(value).strip():
         raise ParameterError(f"{name} = {value!r}: must be a directory path")
     path = Path(value)
+    shared = [Path(p) for p in os.environ.get("ROCKFRAC_SHARED_DIRS", "").split(os.pathsep) if p]
+    if shared and not any(path.resolve().is_relative_to(d.resolve()) for d in shared):
+        raise ParameterError(f"{name} = {str(value)!r}: outside the directories the stack's root filesystem "
+                             f"shares with the host ({', '.join(map(str, shared))}); what it wrote would "
+                             "stay in the root filesystem")
     if path.exists():
         if not path.is_dir():
             raise ParameterError(f"{name} = {str(value)!r}: exists and is not a directory")
@@ -84,6 +123,36 @@ def check_output_dir(name: str, value: Any) -> str:
                                      "(not writable)")
             break
     return str(value)
+
+
+RUN_OUTPUTS = ("history.csv", "summary.json")
+
+
+def _same_dir(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    return Path(a).resolve() == Path(b).resolve()
+
+
+def check_restart_target(name: str, out: Any, restart: Any) -> None:
+    """`--restart DIR --out OUT`: the restarted run truncates OUT/history.csv to the checkpoint's step
+    and appends to it, and replaces OUT/summary.json. Allowed: OUT is DIR itself, OUT holds no run's
+    outputs (new or without history.csv and summary.json), or OUT is an earlier restart from DIR (its
+    summary.json names DIR as its restart). Another run's outputs in OUT are refused: they would be
+    lost. Reads only; nothing is written."""
+    if restart is None or _same_dir(out, restart):
+        return
+    path = Path(out)
+    found = [f for f in RUN_OUTPUTS if (path / f).exists()]
+    if not found:
+        return
+    try:
+        earlier = json.loads((path / "summary.json").read_text())["parameters"]["restart"]
+    except (OSError, ValueError, KeyError, TypeError):
+        earlier = None
+    if isinstance(earlier, str) and _same_dir(earlier, restart):
+        return
+    raise ParameterError(f"{name} = {str(out)!r}: holds another run's outputs ({', '.join(found)}), which "
+                         f"a restart from {str(restart)!r} would overwrite; restart into {str(restart)!r} "
+                         "itself or into an empty or new directory")
 
 
 @contextlib.contextmanager

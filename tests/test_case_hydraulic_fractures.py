@@ -144,9 +144,40 @@ def test_volume_control_restarts_with_its_pressure(history, injected, module_tmp
                                                    ("--radius", "0.1", "radius"),
                                                    ("--pressure-step", "-1", "pressure-step"),
                                                    ("--control", "rate", "control"),
-                                                   ("--volume-step", "0", "volume-step")])
+                                                   ("--volume-step", "0", "volume-step"),
+                                                   # ARGS control the pressure: a volume step is unused
+                                                   ("--volume-step", "1e-7",
+                                                    "volume-step = 1e-07: --control pressure does not use"),
+                                                   # and under volume control ARGS' pressure step is
+                                                   ("--control", "volume",
+                                                    "pressure-step = 1000000.0: --control volume does not"),
+                                                   # the disc's edge 0.05 m from the x, z faces, under
+                                                   # half a cell (1/14 m) on 8 nodes
+                                                   ("--radius", "0.45", "radius = 0.45: the disc's edge"),
+                                                   # outer planes in the layers at the y faces (12 nodes)
+                                                   ("--spacing", "0.66", "spacing = 0.66: the outer"),
+                                                   ("--pressure-step", "1e300", r"pressure-step = 1e\+300"),
+                                                   # 2e4 steps of 1 MPa: a final 2e10 Pa above 1e10 Pa
+                                                   ("--steps", "20000", "final pressure"),
+                                                   # ARGS' 7 steps: a checkpoint every 8 is never written
+                                                   ("--checkpoint-every", "8",
+                                                    r"checkpoint-every = 8: .*\[0, 7\]")])
 def test_bad_input_is_refused_with_the_parameter_named(option, value, named, shared_tmp):
     """A fracture closer than two cell layers to its neighbour, under two cells across, or a negative
     pressure step: refused before any mesh is built, naming the parameter."""
     with pytest.raises(ParameterError, match=named):
         main([*ARGS, option, value, "--out", str(Path(shared_tmp) / "bad")])
+
+
+@pytest.mark.parametrize("nodes, spacing, message", [
+    # cells of 1/3 m along x and z: a radius two cells across (0.67 m) cannot keep half a cell from the
+    # faces of the 1 m block, whatever the radius: the nodes are named (not "a larger radius")
+    (("4", "12", "4"), "0.3", r"nodes \(x, z\) = 4, 4: .*use at least 6 nodes"),
+    # layers of 0.5 m along y: no spacing keeps two layers between fractures and one at the faces
+    (("8", "4", "8"), "0.3", r"nodes \(y\) = 4: .*use at least 7 nodes"),
+    # layers of 1.5/19 m: the outer fractures at 0.75 ∓ 0.7 m fall in the layers at the y faces
+    (("8", "20", "8"), "0.7", r"spacing = 0\.7: the outer fractures .* within one cell"),
+])
+def test_mesh_too_coarse_names_the_culprit(nodes, spacing, message, shared_tmp):
+    with pytest.raises(ParameterError, match=message):
+        main([*ARGS, "--nodes", *nodes, "--spacing", spacing, "--out", str(Path(shared_tmp) / "bad")])

@@ -81,3 +81,15 @@ def test_bad_geometry_is_refused_with_the_parameter_named(option, value, named, 
     args = ["--nodes", *map(str, NODES), option, value, "--out", str(Path(shared_tmp) / "bad")]
     with pytest.raises(ParameterError, match=named):
         main(args)
+
+
+@pytest.mark.parametrize("argv, message", [
+    # cells of L/(3 − 1) = 0.5 m along y are longer than the 0.3 m cracks: the mesh is the culprit
+    (["--nodes", "3", "3", "3"], r"nodes \(y\) = 3: cells of 0\.5 m along y are longer than the cracks"),
+    # an overlap longer than the cracks would put the lower crack on the +y side of the upper one
+    (["--nodes", "12", "12", "12", "--length", "0.1", "--overlap", "0.3"],
+     r"overlap = 0\.3, length = 0\.1: the overlap must be at most the crack length"),
+])
+def test_bad_mesh_or_overlap_is_refused_naming_the_culprit(argv, message, shared_tmp):
+    with pytest.raises(ParameterError, match=message):
+        main([*argv, "--out", str(Path(shared_tmp) / "bad")])

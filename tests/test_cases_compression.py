@@ -214,6 +214,21 @@ BAD = [
     ("elliptical_crack", ["--a", "0.5"], r"a = 0\.5: .*\(0, 0\.45\]"),
     ("elliptical_crack", ["--b", "0.45", "--nodes", "9", "9", "9"], r"semi-axes a = 0\.2, b = 0\.45"),
     ("elliptical_crack", ["--nodes", "2", "9", "9"], r"nodes \(x\) = 2"),
+    # a mesh too coarse for the flaw names the nodes, not the flaw: h = L/(3 − 1) = 0.5 m exceeds the
+    # default flaw length 0.2 and ellipse width 2b = 0.3
+    ("two_inclined_cracks", ["--nodes", "3", "3", "3"], r"nodes = 3 3 3: cells of 0\.5 m are larger than"),
+    ("elliptical_crack", ["--nodes", "3", "3", "3"], r"nodes = 3 3 3: cells of 0\.5 m are larger than"),
+    # the bridge (−0.2, −0.2) runs down the dip of the 45° flaws: the upper flaw's centre lies
+    # 0.2 − 0.2 sin 45° below the lower one's, on the same plane, the two overlapping
+    ("two_inclined_cracks", ["--nodes", "8", "8", "8", "--bridge", "-0.2", "-0.2"],
+     r"bridge = \(-0\.2, -0\.2\), flaw-length = 0\.2: the upper flaw's centre lies 0\.05858 m below"),
+    # (−0.1, −0.1): the centres 0.2 − 0.1·√2 apart along the dip, under the flaw length, in planes
+    # less than a cell (1/7 m) apart: they would cut the same cells
+    ("two_inclined_cracks", ["--nodes", "8", "8", "8", "--bridge", "-0.1", "-0.1"],
+     r"the flaws overlap along the dip .* under a cell \(0\.1429 m\)"),
+    # a checkpoint interval beyond the steps would never write one
+    ("two_inclined_cracks", ["--steps", "10", "--checkpoint-every", "11"],
+     r"checkpoint-every = 11: .*\[0, 10\]"),
 ]
 
 

@@ -30,7 +30,7 @@ from rockfrac_fx.cli import stepper_options
 from rockfrac_fx.materials.damage import TENSION
 from rockfrac_fx.materials.elastic import lame
 from rockfrac_fx.stepping import LoadStepper
-from rockfrac_fx.validate import ParameterError
+from rockfrac_fx.validate import MODULUS_RANGE, STRESS_RANGE, ParameterError, interval
 
 REPO = Path(__file__).resolve().parents[1]
 CYLINDER_MESH = ["--mesh-size", "0.2"]                        # 1,099 tets
@@ -299,6 +299,13 @@ def _polygon_area(p: np.ndarray) -> float:
     (cylinder, ["--increment", "-1e-3"], ["increment = -0.001", "(0, 1]"]),
     (cylinder, ["--platens", "glued"], ["platens = 'glued'", "rollers, clamped"]),
     (cylinder, ["--seed-E", "-1"], ["seed-E = -1"]),
+    # physically absurd moduli and strengths: refused by validate's physical ranges, not ending in NaN
+    (cylinder, ["--E", "1e300"], ["E = 1e+300", interval(*MODULUS_RANGE)]),
+    (cylinder, ["--E", "1e-300"], ["E = 1e-300", interval(*MODULUS_RANGE)]),
+    (cylinder, ["--sigma-c", "1e-300"], ["sigma-c = 1e-300", interval(*STRESS_RANGE)]),
+    # a shape below 1 is neither a Weibull shape in range nor `none` (homogeneous)
+    (cylinder, ["--weibull-E", "0.5"], ["weibull-E = 0.5", "[1, 10000]", "or none"]),
+    (cylinder, ["--steps", "10", "--checkpoint-every", "11"], ["checkpoint-every = 11", "[0, 10]"]),
     (prism, ["--radius", "0.05"], ["radius = 0.05", "(0, 0.045]"]),
     (prism, ["--friction", "-0.1"], ["friction = -0.1", "[0, 10]"]),
     (prism, ["--residual-bulk", "0"], ["residual-bulk = 0.0", "[1e-08, 0.1]"]),

@@ -7,6 +7,7 @@ that exits with code 97 if a mesh is built or a form is compiled, so "fails befo
 is checked, not assumed. Everything else runs in-process, serially and under mpirun -n 2.
 """
 
+import json
 import os
 import shutil
 import statistics
@@ -15,6 +16,7 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -22,8 +24,17 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
+from cases import (
+    demo_notched_tension,
+    elliptical_crack,
+    heterogeneous_cylinder,
+    hydraulic_fractures,
+    sneddon_penny,
+    two_inclined_cracks,
+)
 from meshes.box import box_mesh, box_points_cells
 from rockfrac_fx import compat
+from rockfrac_fx.cli import MAX_STEPS
 from rockfrac_fx.epm.contact import ContactParameters, contact_tractions, gap
 from rockfrac_fx.epm.flaws import disc, inclined_normal, rectangle
 from rockfrac_fx.epm.method import ElementPartition
@@ -37,7 +48,13 @@ from rockfrac_fx.scene import Scene
 from rockfrac_fx.solver import SolverOptions
 from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.stepping import LoadStepper, NoHooks, StepperOptions
-from rockfrac_fx.validate import ParameterError
+from rockfrac_fx.validate import (
+    MODULUS_RANGE,
+    STRESS_RANGE,
+    ParameterError,
+    check_restart_target,
+    interval,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 E, NU = 30.5e9, 0.2
@@ -51,6 +68,7 @@ DEFAULT_STEP = 1 / 40
 
 POINT = ("-m", "rockfrac_fx.point")
 SNEDDON = ("cases/sneddon_penny.py",)
+RADIUS_RANGE, MAX_CELLS = sneddon_penny.RADIUS_RANGE, sneddon_penny.MAX_CELLS
 DEMO = ("cases/demo_notched_tension.py",)
 
 # id: (entry point, arguments, substrings the one-line message must hold: the parameter [and range])
@@ -72,11 +90,29 @@ BAD_INPUTS = {
     "point-unknown-option": (POINT, ["--bogus", "1"], ["unrecognized arguments: --bogus"]),
     "point-abbreviated-option": (POINT, ["--max-str", "1e-4"], ["unrecognized arguments: --max-str"]),
     "sneddon-cells-one": (SNEDDON, ["--cells", "1"], ["cells = 1", "[2, 400]"]),
-    "sneddon-pressure-nan": (SNEDDON, ["--pressure", "nan"], ["pressure = nan", "(0, inf)"]),
-    "sneddon-radius-negative": (SNEDDON, ["--radius", "-1"], ["radius = -1.0", "(0, inf)"]),
+    "sneddon-pressure-nan": (SNEDDON, ["--pressure", "nan"], ["pressure = nan", interval(*STRESS_RANGE)]),
+    "sneddon-radius-negative": (SNEDDON, ["--radius", "-1"], ["radius = -1.0", interval(*RADIUS_RANGE)]),
     "sneddon-nu-0.5": (SNEDDON, ["--nu", "0.5"], ["nu = 0.5", "[0, 0.5)"]),
-    "sneddon-E-inf": (SNEDDON, ["--E", "inf"], ["E = inf", "(0, inf)"]),
+    "sneddon-E-inf": (SNEDDON, ["--E", "inf"], ["E = inf", interval(*MODULUS_RANGE)]),
+    # physically absurd but finite: refused by the physical ranges (validate.MODULUS_RANGE, STRESS_RANGE)
+    # instead of ending in NaN or a solver failure (exit 3)
+    "sneddon-E-huge": (SNEDDON, ["--E", "1e300"], ["E = 1e+300", interval(*MODULUS_RANGE), " Pa"]),
+    "sneddon-E-tiny": (SNEDDON, ["--E", "1e-300"], ["E = 1e-300", interval(*MODULUS_RANGE)]),
+    "sneddon-pressure-huge": (SNEDDON, ["--pressure", "1e300"],
+                              ["pressure = 1e+300", interval(*STRESS_RANGE)]),
+    "sneddon-radius-huge": (SNEDDON, ["--radius", "1e300"], ["radius = 1e+300", interval(*RADIUS_RANGE)]),
+    "sneddon-cells-too-many": (SNEDDON, ["--cells", str(MAX_CELLS + 1)],
+                               [f"cells = {MAX_CELLS + 1}", f"[2, {MAX_CELLS}]"]),
     "sneddon-steps-zero": (SNEDDON, ["--steps", "0"], ["steps = 0", "[1, "]),
+    # an integer range prints as integers: MAX_STEPS = 10**6 as 1000000, not 1e+06
+    "sneddon-steps-too-many": (SNEDDON, ["--steps", str(MAX_STEPS + 1)],
+                               [f"steps = {MAX_STEPS + 1}", f"[1, {MAX_STEPS}]"]),
+    # a checkpoint interval beyond the steps would never write one: [0, steps]
+    "sneddon-checkpoint-every-beyond-steps": (SNEDDON, ["--steps", "2", "--checkpoint-every", "3"],
+                                              ["checkpoint-every = 3", "[0, 2]"]),
+    # a restart into a directory holding another run's history.csv and summary.json would truncate them
+    "sneddon-restart-into-another-run": (SNEDDON, ["--restart", "{restart}", "--out", "{other}"],
+                                         ["out = ", "another run's outputs", "history.csv, summary.json"]),
     "sneddon-min-step-zero": (SNEDDON, ["--min-step", "0"], ["min-step = 0.0", "(0, 1]"]),
     "sneddon-rtol-nan": (SNEDDON, ["--rtol", "nan"], ["rtol = nan", "[1e-14, 0.01]"]),
     "sneddon-linear-solver": (SNEDDON, ["--linear-solver", "superlu"],
@@ -92,6 +128,8 @@ BAD_INPUTS = {
     "demo-max-newton-zero": (DEMO, ["--max-newton", "0"], ["max-newton = 0", "[1, 1000]"]),
     "demo-steps-not-int": (DEMO, ["--steps", "abc"], ["argument --steps", "'abc'"]),
     "demo-max-new-broken-negative": (DEMO, ["--max-new-broken", "-1"], ["max-new-broken = -1", "[0, inf)"]),
+    "demo-checkpoint-every-beyond-steps": (DEMO, ["--steps", "5", "--checkpoint-every", "6"],
+                                           ["checkpoint-every = 6", "[0, 5]"]),
 }
 
 # Runs the entry point exactly as `python3 -m MODULE ARGS` / `python3 SCRIPT ARGS` would (runpy), after
@@ -138,11 +176,25 @@ def run_all(commands: dict[str, list[str]]) -> dict[str, tuple[int, str, str, fl
         return {key: f.result() for key, f in futures.items()}
 
 
+def another_run(root: Path) -> tuple[Path, Path]:
+    """(a run directory with a checkpoint, another run's output directory): what --restart needs to see
+    (checkpoint/state.json) and the outputs a restart into the other directory would truncate."""
+    source, other = root / "source", root / "other"
+    (source / "checkpoint").mkdir(parents=True)
+    (source / "checkpoint" / "state.json").write_text("{}\n")
+    other.mkdir()
+    (other / "history.csv").write_text("step,load\n1,0.5\n2,1.0\n")
+    (other / "summary.json").write_text('{"completed": true, "parameters": {"restart": null}}\n')
+    return source, other
+
+
 @pytest.fixture(scope="module")
 def bad_runs(tmp_path_factory):
-    a_file = tmp_path_factory.mktemp("robustness") / "a_file.txt"
+    root = tmp_path_factory.mktemp("robustness")
+    a_file = root / "a_file.txt"
     a_file.write_text("not a directory\n")
-    commands = {key: command(entry, [a.format(file=a_file) for a in args])
+    source, other = another_run(root / "runs")
+    commands = {key: command(entry, [a.format(file=a_file, restart=source, other=other) for a in args])
                 for key, (entry, args, _) in BAD_INPUTS.items()}
     # the same bad inputs without the guard: the plain command lines users type
     for key in ("point-vmib-nu-0.25", "sneddon-cells-one", "demo-notch-outside"):
@@ -229,6 +281,136 @@ def test_bad_input_under_mpirun_prints_once():
     messages = [line for line in p.stderr.splitlines() if line.startswith("error:")]
     assert len(messages) == 1 and "nu = 0.3" in messages[0], p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_restart_into_another_runs_outputs_is_refused(tmp_path):
+    """--restart DIR --out OTHER resumes by truncating OTHER/history.csv to the checkpoint's step and
+    appending (rockfrac_fx.output.RunOutput): when OTHER holds another run's outputs they would be lost,
+    so the command line is refused naming --out, before anything is built, and OTHER keeps its bytes.
+    Allowed (nothing of another run is lost): DIR itself (under any spelling), a new or an empty
+    directory, one without history.csv and summary.json, and an earlier restart from DIR (its
+    summary.json names DIR as its restart)."""
+    source, other = another_run(tmp_path)
+    before = {p.name: p.read_bytes() for p in other.iterdir()}
+    refused = r"out = .*another run's outputs \(history\.csv, summary\.json\)"
+    with pytest.raises(ParameterError, match=refused):
+        sneddon_penny.main(["--restart", str(source), "--out", str(other)])
+    assert {p.name: p.read_bytes() for p in other.iterdir()} == before
+    (other / "summary.json").unlink()
+    with pytest.raises(ParameterError, match=r"another run's outputs \(history\.csv\)"):
+        check_restart_target("out", str(other), str(source))      # no summary: nothing says whose it is
+    for allowed in (source, source / ".", tmp_path / "new", tmp_path / "notes"):
+        if allowed.name == "notes":
+            allowed.mkdir()
+            (allowed / "README.txt").write_text("not a run\n")
+        check_restart_target("out", str(allowed), str(source))
+    earlier = tmp_path / "earlier_restart"
+    earlier.mkdir()
+    (earlier / "history.csv").write_text("step,load\n")
+    (earlier / "summary.json").write_text(json.dumps({"parameters": {"restart": str(source / ".")}}))
+    check_restart_target("out", str(earlier), str(source))
+    (earlier / "summary.json").write_text(json.dumps({"parameters": {"restart": str(other)}}))
+    with pytest.raises(ParameterError, match="out = "):
+        check_restart_target("out", str(earlier), str(source))
+
+
+def _help(main_or_parser) -> str:
+    """The --help text of a parser or of a main(argv) that builds its parser, whitespace collapsed
+    (argparse wraps lines)."""
+    if callable(getattr(main_or_parser, "format_help", None)):
+        return " ".join(main_or_parser.format_help().split())
+    import contextlib
+    import io
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as stop:
+        main_or_parser(["--help"])
+    assert stop.value.code == 0
+    return " ".join(out.getvalue().split())
+
+
+def test_help_shows_the_allowed_ranges():
+    """Every option whose value is checked prints the range its check allows (the same constants), an
+    integer range as integers (MAX_STEPS as 1000000, not 1e+06), and sneddon's help shows the defaults
+    like the other cases."""
+    demo = _help(demo_notched_tension.main)
+    assert f"in (0, {demo_notched_tension.MAX_NOTCH:g}]" in demo
+    assert f"in (0, {demo_notched_tension.MAX_STRAIN:g}]" in demo
+    assert f"in [1, {MAX_STEPS}]" in demo and "1e+06" not in demo
+    inclined = _help(two_inclined_cracks.parser())
+    assert f"in (0, {two_inclined_cracks.MAX_FLAW_LENGTH:g}]" in inclined
+    assert f"[{-two_inclined_cracks.MAX_BRIDGE:g}, {two_inclined_cracks.MAX_BRIDGE:g}]" in inclined
+    ellipse = _help(elliptical_crack.parser())
+    assert ellipse.count(f"in (0, {elliptical_crack.MAX_SEMI_AXIS:g}]") == 2        # --a and --b
+    sneddon = _help(sneddon_penny.main)
+    for text in (f"in [2, {MAX_CELLS}]", f"in {interval(*MODULUS_RANGE)}", "in [0, 0.5)",
+                 f"in {interval(*STRESS_RANGE)}", f"in {interval(*RADIUS_RANGE)}", "(default: 12)",
+                 "(default: 30500000000.0)"):
+        assert text in sneddon, text
+    cylinder = _help(heterogeneous_cylinder.parser())
+    assert f"in {interval(*MODULUS_RANGE)}" in cylinder and f"in {interval(*STRESS_RANGE)}" in cylinder
+
+
+def test_weibull_none_is_homogeneous(comm):
+    """`--weibull-E none --weibull-strength none` switches the cylinder's Weibull fields off (its help
+    says so): the parsed shapes are None and the damage parameters are the uniform numbers of the
+    options (no DG0 field); the defaults stay the paper's shapes 5 and 4, and any other value is checked
+    against [1, 1e4]."""
+    p = heterogeneous_cylinder.parser()
+    args = p.parse_args(["--weibull-E", "none", "--weibull-strength", "None"])
+    assert (args.weibull_E, args.weibull_strength) == (None, None)
+    params = heterogeneous_cylinder.material(box_mesh(comm, (1.0, 1.0, 1.0), (3, 3, 3)), args)
+    assert isinstance(params.E, float) and params.E == args.E
+    assert isinstance(params.sigma_c, float) and params.sigma_c == args.sigma_c
+    defaults = heterogeneous_cylinder.parser().parse_args([])
+    assert (defaults.weibull_E, defaults.weibull_strength) == (5.0, 4.0)
+    with pytest.raises(ParameterError, match=r"weibull-E = 0\.5: .*\[1, 10000\], or none"):
+        heterogeneous_cylinder.parser().parse_args(["--weibull-E", "0.5"])
+
+
+def test_hydraulic_step_defaults_when_unset():
+    """--pressure-step and --volume-step default to None so that giving the one the control does not use
+    is refused; unset, both take the values they had (75 kPa, 2e-7 m³), under either control: the
+    summary's parameters, which a restart compares, stay those of earlier runs."""
+    import argparse
+
+    for control in hydraulic_fractures.CONTROLS:
+        args = argparse.Namespace(control=control, pressure_step=None, volume_step=None, steps=10)
+        hydraulic_fractures.check_control(args)
+        assert (args.pressure_step, args.volume_step) == (75e3, 2e-7)
+
+
+@pytest.mark.parametrize("module", [two_inclined_cracks, elliptical_crack])
+def test_compression_cases_record_the_built_flaw_size(monkeypatch, tmp_path, module):
+    """The flaws are built with their half lengths adjusted off the section centroids (by less than
+    h/(4a): cube_compression.clear_of_sections), so summary.json's parameters carry the built half
+    lengths besides the requested ones. On 8³ nodes the two-flaw case builds a = 0.0821 for the requested
+    0.1. The scene and the run are replaced by stand-ins: only what main() hands to run_case is read."""
+    captured = {}
+
+    def scene(args, flaws, name, comm=None):
+        return SimpleNamespace(epm=SimpleNamespace(flaws=flaws)), None, 1.0
+
+    def run(scene, law, args, **kwargs):
+        captured.update(kwargs["parameters"])
+        return 0
+
+    monkeypatch.setattr(module, "compression_scene", scene)
+    monkeypatch.setattr(module, "run_case", run)
+    nodes = (8, 8, 8)
+    assert module.main(["--nodes", *map(str, nodes), "--out", str(tmp_path / "out")]) == 0
+    h = 1.0 / (nodes[0] - 1)
+    if module is two_inclined_cracks:
+        flaws = module.inclined_flaws(nodes, 0.2, 45.0, (0.0, 0.2))
+        requested = 0.1
+    else:
+        flaws = [module.inclined_ellipse(nodes, 0.2, 0.15, 45.0)]
+        requested = 0.2
+    assert captured["built_half_lengths"] == {f.name: list(f.half_lengths) for f in flaws}
+    built = flaws[-1].half_lengths[0]
+    assert built != requested and abs(built / requested - 1) <= h / (4 * requested) + 1e-12
+    if module is two_inclined_cracks:
+        assert captured["built_flaw_length"] == 2 * built
 
 
 # ------------------------------------------------------------------ meshes
@@ -601,3 +783,14 @@ def test_restart_from_another_run_is_refused(change, named, shared_tmp, comm):
         main(["--cells", "2", "--steps", "2", *change, "--restart", str(source),
               "--out", str(Path(shared_tmp) / "restart_target")])
     assert (source / "checkpoint" / "state.json").read_bytes() == before
+
+
+def test_output_outside_the_shared_directories_is_refused(monkeypatch, tmp_path):
+    """Inside the root filesystem (bin/fx sets ROCKFRAC_SHARED_DIRS) an output directory the host cannot
+    see is refused, naming the option and the shared directories; one inside them is accepted."""
+    from rockfrac_fx.validate import check_output_dir
+
+    monkeypatch.setenv("ROCKFRAC_SHARED_DIRS", f"{tmp_path / 'shared'}{os.pathsep}/tmp/none-such")
+    assert check_output_dir("out", str(tmp_path / "shared" / "run")) == str(tmp_path / "shared" / "run")
+    with pytest.raises(ParameterError, match=r"out = .*outside the directories .*shared"):
+        check_output_dir("out", str(tmp_path / "elsewhere"))
