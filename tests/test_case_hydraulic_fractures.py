@@ -101,43 +101,42 @@ def test_breakdown_drops_the_pressure(injected):
     assert injected["pressure"][first] < 0.95 * before.max()
 
 
-def test_a_mechanism_after_breakdown_is_flagged(injected, module_tmp):
-    """On this coarse mesh the crack's cut cells open a near-zero-stiffness mode after the breakdown: the
-    pressure collapses by orders of magnitude at nearly the same volume, so the injection compliance
-    dV/dp grows as much. The summary names the first state whose compliance exceeds 1e3 × the elastic
-    one, and no earlier step's does."""
+def test_propagation_after_breakdown_stays_physical(injected, module_tmp):
+    """After the breakdown the fluid keeps driving the outer fractures at a pressure of the breakdown's
+    order (well above zero: the cut cells never form a band whose vertices only cut cells hold, which a
+    pressure would open almost for free), the injection compliance stays within 1e3 × the elastic one
+    (a crack would have to grow tenfold in radius, more than the block holds), so no mechanism is
+    flagged, and the middle fracture, shadowed, does not grow."""
     summary = json.loads((Path(module_tmp) / "hydraulic_fractures_volume" / "summary.json").read_text())
-    mechanism = summary["mechanism"]
-    assert mechanism is not None
-    collapsed = int(np.argmax(injected["pressure"] < 1e-3 * injected["pressure"].max()))
-    assert collapsed > 0
-    assert mechanism["volume"] == pytest.approx(injected["load"][collapsed], rel=1e-12)
-    assert np.all(injected["compliance_growth"][:collapsed] <= 1e3)
-    assert mechanism["compliance_growth"] > 1e3
+    assert summary["mechanism"] is None
+    grown = injected["cut_cells"] > injected["cut_cells"][0]
+    assert grown.sum() >= 2
+    peak = injected["pressure"][~grown].max()
+    assert np.all(injected["pressure"][grown] > 0.25 * peak)
+    assert np.all(injected["compliance_growth"] <= 1e3)
+    assert injected["area_lower"][-1] > injected["area_lower"][0]
+    np.testing.assert_allclose(injected["area_middle"], injected["area_middle"][0], rtol=1e-12)
 
 
 def test_volume_control_restarts_with_its_pressure(history, injected, module_tmp):
     """A restart from the checkpoint of step 7 redoes the steps after it as the uninterrupted run did (its
     history holds the new steps): the same steps, through the breakdown the same pressures and volumes
-    (1e-9: Newton's rtol from the same state; the mechanism's states are left out, their pressure is
-    round-off of a near-singular tangent, and so are the steps the stepper takes there), the same
-    compliance (1e-4: it is that of the last Newton iterate before convergence, off by about √rtol) and
-    a mechanism flagged after them — the pressure and the reference compliance are part of the
-    checkpoint."""
+    (1e-9: Newton's rtol from the same state), the same compliance (1e-4: it is that of the last Newton
+    iterate before convergence, off by about √rtol) and the same mechanism flag — the pressure, the
+    reference compliance and the flag are part of the checkpoint."""
     first = Path(module_tmp) / "hydraulic_fractures_volume"
     out = Path(module_tmp) / "hydraulic_fractures_volume_restart"
     assert main([*volume_args(history), "--restart", str(first), "--out", str(out)]) == 0
     MPI.COMM_WORLD.barrier()
     again = np.genfromtxt(out / "history.csv", delimiter=",", names=True, dtype=None, encoding=None)
-    after = injected[(injected["step"] > 7) & (injected["compliance_growth"] <= 1e3)]
-    assert len(after) >= 2, "the restart should redo the breakdown before the mechanism"
-    again = again[: len(after)]
+    after = injected[injected["step"] > 7]
+    assert len(after) >= 2, "the restart should redo the breakdown"
     np.testing.assert_array_equal(again["step"], after["step"])
     for column, rtol in (("load", 1e-12), ("pressure", 1e-9), ("volume_lower", 1e-9),
                          ("volume_middle", 1e-9), ("compliance_growth", 1e-4)):
         np.testing.assert_allclose(again[column], after[column], rtol=rtol, err_msg=column)
-    mechanism = json.loads((out / "summary.json").read_text())["mechanism"]
-    assert mechanism is not None and mechanism["volume"] > after["load"][-1]
+    flags = [json.loads((d / "summary.json").read_text())["mechanism"] for d in (first, out)]
+    assert flags[0] == flags[1]
 
 
 @pytest.mark.parametrize("option, value, named", [("--spacing", "0.1", "spacing"),

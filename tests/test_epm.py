@@ -145,13 +145,14 @@ def cut_keys(scene, epm):
 
 def test_growth_is_the_same_serially_and_in_parallel(comm):
     """The notched VMIB block on COMM_WORLD and on COMM_SELF: the same steps, the same cut cells (by original
-    cell index) and the same load–displacement curve (1e-7 of the peak: two solves stopped at Newton's
-    rtol 1e-9 differ by that times the conditioning, seen up to 2e-9 of the peak from run to run; a
-    different step or cut moves it by ≥ 1e-4). A new section follows the strain of a fully softened
-    cell, whose nodes may hang on bonds of stiffness f_min·E = 1e-6 E: Newton's rtol 1e-9 fixes that
-    strain only to ~1e-9/f_min = 1e-3, so per-cell areas are held to 1e-2 and the total (≈90 sections,
-    at most a few of them turned) to 1e-4 (seen: 2e-10 on one CPU, 6e-6 on another). Cells must actually
-    be cut."""
+    cell index) and the same load–displacement curve, up to the first cut to 1e-7 of the peak (two solves
+    stopped at Newton's rtol 1e-9 differ by that times the conditioning, seen up to 2e-9 of the peak from
+    run to run; a different step or cut moves it by ≥ 1e-3). A new section follows the strain of a fully
+    softened cell, whose nodes may hang on bonds of stiffness f_min·E = 1e-6 E: Newton's rtol 1e-9 fixes
+    that strain only to ~1e-9/f_min = 1e-3, so per-cell areas are held to 1e-2, the total (≈90 sections,
+    at most a few of them turned) to 1e-4 (seen: 2e-10 on one CPU, 6e-6 on another), and the curve from
+    the first cut on, which the turned sections' contact carries, to 1e-4 of the peak (seen: 2.4e-6).
+    Cells must actually be cut."""
     results = []
     for c in (comm, MPI.COMM_SELF):
         scene, epm = notched_vmib_scene(c)
@@ -165,7 +166,10 @@ def test_growth_is_the_same_serially_and_in_parallel(comm):
     assert [r.fraction for r in rw.records] == [r.fraction for r in rs.records]
     assert len(ks) > is_ > 0, "the post-step routine cut no cell"
     np.testing.assert_array_equal(kw, ks)
-    np.testing.assert_allclose(cw, cs, rtol=0, atol=1e-7 * np.abs(cs).max())
+    first_cut = next(i for i, r in enumerate(rs.records) if r.changes > 0)
+    peak = np.abs(cs).max()
+    np.testing.assert_allclose(cw[:first_cut], cs[:first_cut], rtol=0, atol=1e-7 * peak)
+    np.testing.assert_allclose(cw[first_cut:], cs[first_cut:], rtol=0, atol=1e-4 * peak)
     np.testing.assert_allclose(aw, as_, rtol=1e-2)
     assert aw.sum() == pytest.approx(as_.sum(), rel=1e-4)
 
@@ -191,3 +195,30 @@ def test_new_cuts_touching_a_pressurised_crack_are_pressurised(comm):
     candidates = np.arange(cells.n_owned, dtype=np.int32)
     wet = touches_pressurised(domain, cells, candidates)
     np.testing.assert_array_equal(wet, expected[keys[candidates]])
+
+
+def test_a_cut_never_frees_a_vertex(comm):
+    """Of the cells around an interior vertex all but one are cut; the post-step filter refuses to cut the
+    last one (the vertex would be held by cut cells only: a band, not a crack surface) and accepts a
+    candidate in the far corner, whose vertices all keep uncut cells; the same on any number of ranks."""
+    from rockfrac_fx.epm.marking import cut_through_centroids, keep_vertices_held
+
+    domain = box_mesh(comm, (1.0, 1.0, 1.0), (4, 4, 4))
+    epm = ElementPartition(domain, ContactParameters(), flaws=[], grow=True)
+    cells = epm.cells
+    n = cells.n_owned
+    vertices = cells.vertices[:n]
+    keys = compat.original_cell_index(domain)[:n]
+    around = np.flatnonzero(np.isclose(vertices, 1 / 3).all(axis=2).any(axis=1))
+    far = np.flatnonzero((vertices > 0.6).all(axis=(1, 2)))[:1]
+    last_key = max(sum(comm.allgather(keys[around].tolist()), []))
+    assert sum(comm.allgather(len(around))) >= 4
+    first = around[keys[around] != last_key]
+    normals = np.tile([0.0, 0.0, 1.0], (len(first), 1))
+    cells.add(cut_through_centroids(cells, first, normals, epm.length_scale))
+    candidates = np.concatenate([around[keys[around] == last_key], far]).astype(np.int32)
+    kept = keep_vertices_held(cells, candidates)
+    is_last = keys[candidates] == last_key
+    assert not kept[is_last].any()
+    assert kept[~is_last].all()
+    assert sum(comm.allgather(int(is_last.sum()))) == 1 and sum(comm.allgather(int((~is_last).sum()))) >= 1

@@ -9,7 +9,6 @@ cells that opens them, which puts the Dirichlet part of the volume bᵀu into th
 
 import numpy as np
 import pytest
-from mpi4py import MPI
 
 from meshes.box import box_mesh
 from rockfrac_fx import compat
@@ -37,13 +36,17 @@ def penny_scene(comm, shift: float, injected_volume: float | None = None, pressu
 
 
 def solve_once(scene: Scene) -> tuple[float, np.ndarray]:
-    """(opening volume, owned displacement values) after one step to the full load."""
+    """(opening volume, displacement per input node: rank- and partition-independent) after one step to
+    the full load."""
     scene.set_load(1.0)
     result = scene.solver.solve()
     assert result.converged, result.reason_name
     volume = compat.assemble_scalar(scene.epm.opening_volume(scene.u, scene.dx), scene.domain.comm)
-    n = scene.space.dofmap.index_map.size_local * scene.space.dofmap.index_map_bs
-    return volume, scene.u.x.array[:n].copy()
+    n = scene.space.dofmap.index_map.size_local
+    keys = compat.dof_input_node_index(scene.space)[:n]
+    parts = scene.domain.comm.allgather((keys, scene.u.x.array.reshape(-1, 3)[:n]))
+    u = np.concatenate([p[1] for p in parts])[np.argsort(np.concatenate([p[0] for p in parts]))]
+    return volume, u
 
 
 @pytest.mark.parametrize("shift", [0.0, -2e-5])
@@ -55,10 +58,29 @@ def test_volume_control_finds_the_pressure_of_pressure_control(comm, shift):
     volume, u_pressure = solve_once(by_pressure)
     assert volume > 0
     by_volume = penny_scene(comm, shift, injected_volume=volume, pressure=0.0)
-    assert solve_once(by_volume)[0] == pytest.approx(volume, rel=1e-12)
+    injected, u_volume = solve_once(by_volume)
+    assert injected == pytest.approx(volume, rel=1e-12)
     assert float(by_volume.epm.pressure.value) == pytest.approx(PRESSURE, rel=1e-9)
-    scale = comm.allreduce(float(np.abs(u_pressure).max(initial=0.0)), op=MPI.MAX)
-    np.testing.assert_allclose(by_volume.u.x.array[:len(u_pressure)], u_pressure, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(u_volume, u_pressure, rtol=0, atol=1e-9 * np.abs(u_pressure).max())
+    if shift == 0.0:   # linear, from rest: V = p bᵀK⁻¹b, the compliance the bordered step computes
+        assert by_volume.volume_control.compliance == pytest.approx(volume / PRESSURE, rel=1e-9)
+
+
+def test_mechanism_flag_names_the_first_state_past_the_growth_bound(comm):
+    """The first committed state sets the reference compliance; a later one whose compliance exceeds
+    mechanism_growth × it is named in `mechanism` (volume, pressure, growth), and only the first."""
+    scene = penny_scene(comm, 0.0, injected_volume=1e-6, pressure=0.0)
+    control = scene.volume_control
+    scene.set_load(1.0)
+    assert control.solve().converged
+    control.commit()
+    assert control.mechanism is None
+    reference, bound = control.compliance, control.mechanism_growth
+    for growth in (0.5 * bound, 2 * bound, 4 * bound):
+        control.compliance = growth * reference
+        control.commit()
+    assert control.mechanism == {"volume": 1e-6, "pressure": float(scene.epm.pressure.value),
+                                 "compliance_growth": pytest.approx(2 * bound, rel=1e-12)}
 
 
 def test_volume_control_needs_pressurised_cracks(comm):

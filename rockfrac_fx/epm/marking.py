@@ -42,3 +42,28 @@ def touches_pressurised(domain: mesh.Mesh, cells: CutCells, candidates: np.ndarr
     wet.x.array[dofs[owned_wet].ravel()] = 1.0
     compat.accumulate_ghosts(wet)
     return (wet.x.array[dofs[candidates]] > 0).any(axis=1) if len(candidates) else np.zeros(0, dtype=bool)
+
+
+def keep_vertices_held(cells: CutCells, candidates: np.ndarray) -> np.ndarray:
+    """Bool per owned candidate cell: cutting all the candidates leaves each of its vertices at least one
+    uncut cell (collective). A crack is a surface, and a plane cannot cut every cell around a vertex it
+    does not pass through; a vertex whose cells are all cut is held only by the residual bulk and the
+    crack penalties, and a fluid pressure opens such a band of cut cells almost for free (measured: the
+    pressure of a volume-controlled hydraulic fracture collapsing to a few Pa). Candidates at a vertex the
+    candidates would free are all refused (deterministic, the same on any number of ranks); they stay
+    uncut, softened cells of the law."""
+    uncut = _count_around_vertices(cells, np.flatnonzero(~cells.mask[: cells.n_owned]))
+    cutting = _count_around_vertices(cells, candidates)
+    dofs = cells.wet_vertices.function_space.dofmap.list[candidates]
+    return (uncut[dofs] > cutting[dofs]).all(axis=1) if len(candidates) else np.zeros(0, dtype=bool)
+
+
+def _count_around_vertices(cells: CutCells, owned: np.ndarray) -> np.ndarray:
+    """Per local vertex (owned and ghost): how many of the given owned cells of all ranks contain it
+    (collective; overwrites the workspace field)."""
+    count = cells.wet_vertices
+    dofs = count.function_space.dofmap.list
+    count.x.array[:] = 0.0
+    np.add.at(count.x.array, dofs[owned].ravel(), 1.0)
+    compat.accumulate_ghosts(count)
+    return count.x.array.copy()

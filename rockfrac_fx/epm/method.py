@@ -24,7 +24,12 @@ from mpi4py import MPI
 from rockfrac_fx import compat
 from rockfrac_fx.epm.contact import ContactParameters, CutCells, contact_residual, gap
 from rockfrac_fx.epm.flaws import Flaw
-from rockfrac_fx.epm.marking import cut_through_centroids, principal_normals, touches_pressurised
+from rockfrac_fx.epm.marking import (
+    cut_through_centroids,
+    keep_vertices_held,
+    principal_normals,
+    touches_pressurised,
+)
 from rockfrac_fx.epm.partition import flaw_cut
 from rockfrac_fx.loading import bounding_box
 from rockfrac_fx.validate import ParameterError, check_finite_range
@@ -106,12 +111,14 @@ class ElementPartition:
         return 0
 
     def post_step(self) -> int:
-        """Cut the cells the law names (not cut yet); global number of new cuts."""
+        """Cut the cells the law names (not cut yet, and not freeing a vertex: `keep_vertices_held`);
+        global number of new cuts."""
         if not self.grow or self.candidates is None:
             return 0
         owned, normals = self.candidates()
         owned = np.asarray(owned, dtype=np.int32)
         new = ~self.cells.mask[owned]
+        new[new] = keep_vertices_held(self.cells, owned[new])
         owned = owned[new]
         if self.domain.comm.allreduce(len(owned), op=MPI.SUM) == 0:
             return 0
