@@ -13,15 +13,14 @@ Expected (the paper): the outer fractures open and grow faster than the middle o
 in its neighbours confines (stress shadow); at high pressure the rock between them fails in compression.
 New cuts that touch a pressurised crack are pressurised too: the fluid follows the crack.
 Breakdown: under pressure control (the paper's, the default) a pressurised crack grows unstably once
-its tips soften through: on 8 × 12 × 8 nodes (radius and spacing 0.3 m) the first cuts come near
-8 MPa and the stepper finds no equilibrium after them, so the run stops there (exit 3, the last
-converged state kept). `--control volume` injects a fluid volume per step instead (`--volume-step`,
-all fractures share one pressure, an unknown: `rockfrac_fx.injection`): on that mesh the pressure
-rises to 7.7 MPa, drops to 5.2 MPa as the breakdown cuts 36 cells, and the run goes on. The fluid
-goes where the rock is weakest, so the fractures need not share it evenly. Limitation: a little later
-the cut cells (bulk a residual 1e-6) open a near-zero-stiffness mode and the pressure collapses to
-a few Pa; the run flags it (summary.json `mechanism`, the `compliance_growth` column, a warning: the
-injection compliance dV/dp above 1e3 × the elastic one) and the states beyond are not physical.
+its tips soften through: the stepper finds no equilibrium beyond the peak pressure and the run stops
+there (exit 3, the last converged state kept). `--control volume` injects a fluid volume per step
+instead (`--volume-step`; all fractures share one pressure, an unknown: `rockfrac_fx.injection`): the
+pressure rises to the breakdown, drops as the cracks grow, and the fractures propagate at a lower
+pressure, in saw teeth (docs/hydraulic_controls.md, docs/case_hydraulic_fractures.md). A near-zero
+stiffness mode of the cut cells (compliance dV/dp above 1e3 × the elastic one) is flagged
+(summary.json `mechanism`, the `compliance_growth` column, a warning): the states beyond it are not
+physical.
 history.csv records, per fracture (lower/middle/upper in y), the opening volume, the crack area and
 the number of softening uncut cells (bond integrity < 0.9) in its slab of the block (half-way to the
 neighbours); with volume control also the pressure and the compliance growth.

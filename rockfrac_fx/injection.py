@@ -20,10 +20,11 @@ pressure with the rest of the state.
 A compliance far above the elastic one (in magnitude) is no crack: a penny crack's is
 16(1 − ν²)a³/(3E) (Sneddon), so `mechanism_growth` = 1e3 times the first step's means a tenfold
 radius, more than any flaw of a few cells can reach inside its block. It flags a near-zero-stiffness
-mode of the cut cells (their bulk is a residual; a band of them around a vertex or a floating piece
-opens almost for free): the first committed state beyond it is kept in `mechanism` (volume, pressure,
-growth), and the pressure after it is not physical. A smooth pressure peak, where the tangent is
-singular, could trip it too: the flag is a diagnostic, not a proof.
+mode of the cut cells (their bulk is a residual; a band of them around a vertex, which the post-step
+filter `epm.marking.keep_vertices_held` prevents, or a floating piece opens almost for free): the
+first committed state beyond it is kept in `mechanism` (volume, pressure, growth), and the pressure
+after it is not physical. A smooth pressure peak, where the tangent is singular, could trip it too:
+the flag is a diagnostic, not a proof.
 """
 
 from __future__ import annotations

@@ -197,7 +197,7 @@ def test_new_cuts_touching_a_pressurised_crack_are_pressurised(comm):
     np.testing.assert_array_equal(wet, expected[keys[candidates]])
 
 
-def test_a_cut_never_frees_a_vertex(comm):
+def test_keep_vertices_held_refuses_a_cut_that_frees_a_vertex(comm):
     """Of the cells around an interior vertex all but one are cut; the post-step filter refuses to cut the
     last one (the vertex would be held by cut cells only: a band, not a crack surface) and accepts a
     candidate in the far corner, whose vertices all keep uncut cells; the same on any number of ranks."""

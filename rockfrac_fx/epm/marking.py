@@ -49,9 +49,10 @@ def keep_vertices_held(cells: CutCells, candidates: np.ndarray) -> np.ndarray:
     uncut cell (collective). A crack is a surface, and a plane cannot cut every cell around a vertex it
     does not pass through; a vertex whose cells are all cut is held only by the residual bulk and the
     crack penalties, and a fluid pressure opens such a band of cut cells almost for free (measured: the
-    pressure of a volume-controlled hydraulic fracture collapsing to a few Pa). Candidates at a vertex the
-    candidates would free are all refused (deterministic, the same on any number of ranks); they stay
-    uncut, softened cells of the law."""
+    pressure of a volume-controlled hydraulic fracture collapsing to a few Pa). The post-step routine
+    refuses, among the cuts that would join a pressurised crack, those at a vertex the candidates would
+    free (all of them: deterministic, the same on any number of ranks); they stay uncut, softened cells
+    of the law. Dry cuts are not filtered: an open dry band carries nothing, as it should."""
     uncut = _count_around_vertices(cells, np.flatnonzero(~cells.mask[: cells.n_owned]))
     cutting = _count_around_vertices(cells, candidates)
     dofs = cells.wet_vertices.function_space.dofmap.list[candidates]

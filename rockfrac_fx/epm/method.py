@@ -111,14 +111,15 @@ class ElementPartition:
         return 0
 
     def post_step(self) -> int:
-        """Cut the cells the law names (not cut yet, and not freeing a vertex: `keep_vertices_held`);
-        global number of new cuts."""
+        """Cut the cells the law names (not cut yet; one that would join a pressurised crack only if it
+        frees no vertex: `keep_vertices_held`); global number of new cuts."""
         if not self.grow or self.candidates is None:
             return 0
         owned, normals = self.candidates()
         owned = np.asarray(owned, dtype=np.int32)
         new = ~self.cells.mask[owned]
-        new[new] = keep_vertices_held(self.cells, owned[new])
+        wet = touches_pressurised(self.domain, self.cells, owned[new])
+        new[new] = keep_vertices_held(self.cells, owned[new]) | ~wet
         owned = owned[new]
         if self.domain.comm.allreduce(len(owned), op=MPI.SUM) == 0:
             return 0
