@@ -59,18 +59,13 @@ def built_half_lengths(flaws: list[Flaw]) -> dict[str, list[float]]:
     return {f.name: [float(x) for x in f.half_lengths] for f in flaws}
 
 
-def clear_of_sections(make: Callable[[float], Flaw], nodes, h: float, option: str) -> Flaw:
+def clear_of_sections(make: Callable[[float], Flaw], nodes, h: float) -> Flaw:
     """make(scale) with the scale of its half lengths in 1 ± h/(4a) that keeps the flaw's edge clearest
     of the section centroids of the cells its plane cuts: a cell is cut by a flaw when that centroid
     lies inside, and a centroid right on the edge would be decided by round-off (breaking the scene's
-    symmetry). Numpy on the global grid: the same on every rank. A flaw under a cell across (half
-    length below h/2) is refused, naming `option` (the case's flaw-size option)."""
+    symmetry). Numpy on the global grid: the same on every rank. The flaw must span a cell
+    (`check_resolves`), so the scales stay in [0.5, 1.5]."""
     flaw = make(1.0)
-    if min(flaw.half_lengths) < h / 2:
-        across = 2 * min(flaw.half_lengths)
-        raise ParameterError(f"nodes = {' '.join(map(str, nodes))}: cells of {h:.4g} m are larger than the "
-                             f"flaw {flaw.name!r} ({option}: {across:.4g} m across); use more nodes or a "
-                             "larger flaw")
     points, cells = box_points_cells((L, L, L), nodes)
     part = cut_tetrahedra(points[cells], flaw.center, flaw.normal)
     uv = flaw.in_plane_coords(part.centroid)

@@ -66,8 +66,7 @@ def inclined_ellipse(nodes, a: float, b: float, angle: float) -> Flaw:
     if np.any(center - reach < 0.5 * h) or np.any(center + reach > L - 0.5 * h):
         raise ParameterError(f"semi-axes a = {a}, b = {b}: the ellipse reaches within half a cell "
                              f"({0.5 * h:.4g} m) of the cube's faces; use smaller semi-axes or more nodes")
-    return clear_of_sections(lambda s: ellipse(center, normal, down, s * a, s * b, name="ellipse"), nodes, h,
-                             option=f"a = {a}, b = {b}")
+    return clear_of_sections(lambda s: ellipse(center, normal, down, s * a, s * b, name="ellipse"), nodes, h)
 
 
 def parser() -> argparse.ArgumentParser:

@@ -129,7 +129,7 @@ def main(argv: list[str]) -> int:
                       ylabel="middle fracture opening volume [cm³]", x_scale=1e-6, y_scale=1e6)
     control = scene.volume_control
     if control is not None:
-        observables["compliance_growth"] = lambda: abs(control.compliance / control.initial_compliance)
+        observables["compliance_growth"] = lambda: control.compliance_growth
     code = run_case(scene, law, args, title="three hydraulic fractures", load_scale=total,
                     load_name=args.control, curve=curve, observables=observables,
                     parameters={"fracture_planes_y": planes},

@@ -99,7 +99,7 @@ def inclined_flaws(nodes, length: float, angle: float, bridge: tuple[float, floa
                              "cut the same cells")
     # half width 0.6 L > L/2: sawed through the whole thickness y
     upper_flaw = clear_of_sections(lambda s: rectangle(upper, normal, up, s * a, 0.6 * L, name="upper"),
-                                   nodes, h, option=f"flaw-length = {2 * a}")
+                                   nodes, h)
     a = upper_flaw.half_lengths[0]
     return [rectangle(lower, normal, up, a, 0.6 * L, name="lower"), upper_flaw]
 

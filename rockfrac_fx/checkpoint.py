@@ -125,9 +125,7 @@ def save(scene, directory: str | os.PathLike, state: dict) -> Path:
         meta = {"format": FORMAT, "arrays": npz, "ranks": comm.size,
                 "solver_force_scale": float(scene.solver.force_scale)}
         if scene.volume_control is not None:
-            meta["pressure"] = float(scene.volume_control.pressure.value)
-            meta["initial_compliance"] = float(scene.volume_control.initial_compliance)
-            meta["mechanism"] = scene.volume_control.mechanism
+            meta |= scene.volume_control.state()
         write_json_atomic(path, meta | state)
         for old in directory.glob("state-*.npz"):
             if old.name != npz:
@@ -171,11 +169,7 @@ def load(scene, directory: str | os.PathLike) -> dict:
     scene.solver.set_force_scale(float(state["solver_force_scale"]))
     scene.set_load(float(state["fraction"]))
     if scene.volume_control is not None:
-        control = scene.volume_control
-        control.pressure.value = state["pressure"]
-        control.committed_pressure = state["pressure"]
-        control.initial_compliance = state["initial_compliance"]
-        control.mechanism = state["mechanism"]
+        scene.volume_control.restore_state(state)
     return state
 
 

@@ -79,6 +79,21 @@ class VolumeControl:
     def set_force_scale(self, value: float) -> None:
         self.newton.set_force_scale(value)
 
+    @property
+    def compliance_growth(self) -> float:
+        """|bᵀK⁻¹b| as a multiple of the first committed state's."""
+        return abs(self.compliance / self.initial_compliance)
+
+    def state(self) -> dict:
+        """What a checkpoint keeps besides the fields: the pressure, the reference compliance, the flag."""
+        return {"pressure": float(self.pressure.value), "initial_compliance": float(self.initial_compliance),
+                "mechanism": self.mechanism}
+
+    def restore_state(self, state: dict) -> None:
+        """The inverse of `state`, committed."""
+        self.pressure.value = self.committed_pressure = state["pressure"]
+        self.initial_compliance, self.mechanism = state["initial_compliance"], state["mechanism"]
+
     def set_load(self, fraction: float) -> None:
         """The injected volume to reach: `fraction` of the total."""
         self.target = fraction * self.total_volume
@@ -165,7 +180,7 @@ class VolumeControl:
         self.committed_pressure = float(self.pressure.value)
         if math.isnan(self.initial_compliance):
             self.initial_compliance = self.compliance
-        growth = abs(self.compliance / self.initial_compliance)
+        growth = self.compliance_growth
         if self.mechanism is None and growth > self.mechanism_growth:
             self.mechanism = {"volume": self.target, "pressure": self.committed_pressure,
                               "compliance_growth": growth}

@@ -33,21 +33,17 @@ def _bound(value) -> str:
     return f"{value:g}"
 
 
-def _interval(low, high, low_open, high_open) -> str:
+def interval(low, high, low_open: bool = False, high_open: bool = False) -> str:
+    """The allowed range as the checks print it, also for help texts: interval(1, 10**6) == "[1, 1000000]"."""
     lo = "-inf" if low is None else _bound(low)
     hi = "inf" if high is None else _bound(high)
     return f"{'(' if low_open or low is None else '['}{lo}, {hi}{')' if high_open or high is None else ']'}"
 
 
-def interval(low, high, low_open: bool = False, high_open: bool = False) -> str:
-    """The allowed range as the checks print it, for help texts: interval(1, 10**6) == "[1, 1000000]"."""
-    return _interval(low, high, low_open, high_open)
-
-
 def check_finite_range(name: str, value: Any, low: float | None = None, high: float | None = None,
                        low_open: bool = False, high_open: bool = False, hint: str = "") -> float:
     """A finite real number in [low, high] (ends open where asked); returns it as float."""
-    allowed = _interval(low, high, low_open, high_open)
+    allowed = interval(low, high, low_open, high_open)
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ParameterError(f"{name} = {value!r}: must be a number in {allowed}{hint}")
     v = float(value)
@@ -62,7 +58,7 @@ def check_finite_range(name: str, value: Any, low: float | None = None, high: fl
 def check_int_range(name: str, value: Any, low: int | None = None, high: int | None = None,
                     hint: str = "") -> int:
     """An integer in [low, high]."""
-    allowed = _interval(low, high, False, False)
+    allowed = interval(low, high)
     if isinstance(value, bool) or not isinstance(value, int):
         raise ParameterError(f"{name} = {value!r}: must be an integer in {allowed}{hint}")
     if (low is not None and value < low) or (high is not None and value > high):

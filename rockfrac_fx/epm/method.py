@@ -119,7 +119,8 @@ class ElementPartition:
         owned = np.asarray(owned, dtype=np.int32)
         new = ~self.cells.mask[owned]
         wet = touches_pressurised(self.domain, self.cells, owned[new])
-        new[new] = keep_vertices_held(self.cells, owned[new]) | ~wet
+        keep = keep_vertices_held(self.cells, owned[new]) | ~wet
+        new[new], wet = keep, wet[keep]
         owned = owned[new]
         if self.domain.comm.allreduce(len(owned), op=MPI.SUM) == 0:
             return 0
@@ -129,8 +130,7 @@ class ElementPartition:
         else:
             normals = np.asarray(normals)[new]
         part = cut_through_centroids(self.cells, owned, normals, self.length_scale)
-        wet = touches_pressurised(self.domain, self.cells, part.cells)
-        return self.cells.add(part, pressurised=wet)
+        return self.cells.add(part, pressurised=np.isin(part.cells, owned[wet]))
 
     # Observables -----------------------------------------------------------------------------
     def opening_volume(self, u: fem.Function, dx: ufl.Measure, pressurised_only: bool = True,
