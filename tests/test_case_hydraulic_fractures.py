@@ -125,7 +125,12 @@ def test_volume_control_restarts_with_its_pressure(history, injected, module_tmp
     the same steps, the same pressures and volumes (1e-9: Newton's rtol from the same state), the same
     compliance (1e-4: it is that of the last Newton iterate before convergence, off by about √rtol) and
     the same mechanism flag — the pressure, the reference compliance and the flag are part of the
-    checkpoint."""
+    checkpoint. Serially every step after the checkpoint agrees. On 2 ranks the solves are not
+    bit-reproducible (parallel LU), and after a cut the tangent is ill-conditioned enough for one
+    run to converge where the other cuts back (seen: 10 against 11 steps). There the comparison covers
+    the steps up to where the step sequences part, at least the first one after the checkpoint, and
+    from the first step that cuts on it holds the values to 1e-4: a new cut's normal follows the strain
+    of a near-void cell, fixed only to ~1e-3 by Newton's rtol (as in test_epm's serial/parallel test)."""
     first = Path(module_tmp) / "hydraulic_fractures_volume"
     out = Path(module_tmp) / "hydraulic_fractures_volume_restart"
     assert main([*volume_args(history), "--restart", str(first), "--out", str(out)]) == 0
@@ -134,10 +139,18 @@ def test_volume_control_restarts_with_its_pressure(history, injected, module_tmp
     saved = checkpoint.read_state(first / "checkpoint")["step"]
     after = injected[injected["step"] > saved]
     assert len(after) >= 1, "the checkpoint should precede the last step"
-    np.testing.assert_array_equal(again["step"], after["step"])
+    n = min(len(again), len(after))
+    same = np.isclose(again["load"][:n], after["load"][:n], rtol=1e-12, atol=0)
+    common = n if same.all() else int(np.argmin(same))
+    if MPI.COMM_WORLD.size == 1:
+        np.testing.assert_array_equal(again["step"], after["step"])
+    assert common >= 1
+    again, after = again[:common], after[:common]
+    cut = np.cumsum(after["changes"]) > 0 if MPI.COMM_WORLD.size > 1 else np.zeros(common, dtype=bool)
     for column, rtol in (("load", 1e-12), ("pressure", 1e-9), ("volume_lower", 1e-9),
                          ("volume_middle", 1e-9), ("compliance_growth", 1e-4)):
-        np.testing.assert_allclose(again[column], after[column], rtol=rtol, err_msg=column)
+        for rows, tol in ((~cut, rtol), (cut, max(rtol, 1e-4))):
+            np.testing.assert_allclose(again[column][rows], after[column][rows], rtol=tol, err_msg=column)
     flags = [json.loads((d / "summary.json").read_text())["mechanism"] for d in (first, out)]
     assert flags[0] == flags[1]
 
