@@ -4,7 +4,7 @@ PYTEST  := python3 -m pytest -q -p no:cacheprovider
 NP      ?= 2
 OUT     ?= results
 
-# The paper's six examples (DESIGN.md §6): `make <case>` runs it at the paper's mesh and steps on $(NP)
+# The paper's six examples (docs/design.md §11): `make <case>` runs it at the paper's mesh and steps on $(NP)
 # ranks into $(OUT)/<case>; ARGS passes options, e.g. make two-horizontal-cracks ARGS="--nodes 8 14 20".
 CASES   := two-horizontal-cracks two-inclined-cracks elliptical-crack hydraulic-fractures cylinder prism-crack
 ARGS    ?=

@@ -424,8 +424,9 @@ class AssemblyBench:
 
         t = time.perf_counter()
         law = VMIB(self.params, rule, irreversible=True)
-        sigma, hooks = law.build(self.domain, self.eps)
-        hooks.commit()  # κ_max = the stretches of the current strain, as after a converged step
+        material = law.build(self.domain, self.eps)
+        material.hooks.commit()  # κ_max = the stretches of the current strain, as after a converged step
+        sigma = material.stress
         build = time.perf_counter() - t
         a, comp = self._compile(sigma)
         t = time.perf_counter()
@@ -570,7 +571,7 @@ def recommendations(rows: list[dict]) -> list[str]:
     low = [r for r in rows if r["degree"] < 4]
     if low:
         L.append("- Rules below degree 4 (" + ", ".join(r["name"] for r in low) + ") do not even reproduce "
-                 "the isotropic elastic tensor in the linear limit (DESIGN.md §3); use them only for "
+                 "the isotropic elastic tensor in the linear limit (docs/design.md §3); use them only for "
                  "debugging.")
     fixed = [r for r in rows if not r["name"].startswith("product-")]
     for r in (r for r in rows if r["name"].startswith("product-")):

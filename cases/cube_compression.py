@@ -13,15 +13,14 @@ import numpy as np
 from mpi4py import MPI
 
 from meshes.box import box_mesh, box_points_cells
-from rockfrac_fx.case import Curve, contact
+from rockfrac_fx.case import Curve, contact, vmib_law
 from rockfrac_fx.cli import solver_options
 from rockfrac_fx.epm.flaws import Flaw
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.epm.partition import cut_tetrahedra
 from rockfrac_fx.loading import Displacement, Face, Fixed, Point
-from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
+from rockfrac_fx.materials.vmib import VMIBParameters
 from rockfrac_fx.scene import Scene
-from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.validate import ParameterError
 
 L = 1.0
@@ -92,15 +91,13 @@ def centred_supports() -> list[Fixed]:
 
 
 def compression_scene(args: argparse.Namespace, flaws: list[Flaw], name: str,
-                      comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Scene, VMIB, float]:
-    """(scene, law, total shortening): the VMIB cube with `flaws` (EPM, growing), on the centred
-    supports, its top pushed down by steps × increment ε_t·L."""
+                      comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
+    """The VMIB cube with `flaws` (EPM, growing), on the centred supports, its top pushed down by
+    steps × increment ε_t·L."""
     params = VMIBParameters()
-    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken,
-               cut_integrity=args.cut_integrity)
     domain = box_mesh(comm, (L, L, L), tuple(args.nodes))
     epm = ElementPartition(domain, contact(args), flaws=flaws, grow=True)
     total = args.steps * args.increment * params.eps_t * L
-    scene = Scene(domain, law, fixed=centred_supports(), driven=[Displacement(Face("zmax"), 2, -total)],
-                  solver_options=solver_options(args), epm=epm, name=name)
-    return scene, law, total
+    return Scene(domain, vmib_law(args, params), fixed=centred_supports(),
+                 driven=[Displacement(Face("zmax"), 2, -total)], solver_options=solver_options(args), epm=epm,
+                 name=name)

@@ -46,10 +46,15 @@ from cases.cube_compression import (
     compression_scene,
     off_node_shift,
 )
-from rockfrac_fx.case import add_contact_arguments, add_vmib_cut_argument, case_parser, run_case
+from rockfrac_fx.case import (
+    add_contact_arguments,
+    add_path_arguments,
+    add_vmib_cut_argument,
+    case_parser,
+    run_case,
+)
 from rockfrac_fx.cli import checked
 from rockfrac_fx.epm.flaws import Flaw, dip_vector, ellipse, inclined_normal
-from rockfrac_fx.materials.vmib import VMIB
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
 
@@ -88,6 +93,7 @@ def parser() -> argparse.ArgumentParser:
             help="inclination from horizontal [deg], in [10, 80]")
     add_contact_arguments(p)
     add_vmib_cut_argument(p)
+    add_path_arguments(p)
     return p
 
 
@@ -99,8 +105,8 @@ def check(args: argparse.Namespace) -> None:
     check_finite_range("angle", args.angle, low=10.0, high=80.0)
 
 
-def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Scene, VMIB, float]:
-    """(scene, law, total shortening) of the checked options."""
+def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
+    """The scene of the checked options."""
     check(args)
     flaw = inclined_ellipse(args.nodes, args.a, args.b, args.angle)
     return compression_scene(args, [flaw], "elliptical_crack", comm)
@@ -108,9 +114,8 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Sc
 
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
-    scene, law, total = build(args)
-    return run_case(scene, law, args, title="inclined elliptical crack, uniaxial compression",
-                    load_scale=-total, curve=COMPRESSION,
+    scene = build(args)
+    return run_case(scene, args, title="inclined elliptical crack, uniaxial compression", curve=COMPRESSION,
                     parameters={"built_half_lengths": built_half_lengths(scene.epm.flaws)})
 
 

@@ -1,7 +1,7 @@
 """Uniaxial compression of a heterogeneous rock cylinder: damage + element partition + Weibull (paper §5).
 
 Scene (paper Table 2, Figs. 15–16): a cylinder H = 2 m, r = 0.5 m (axis z, base at z = 0; default mesh
-57,181 tets, the paper's has 57,153), isotropic scalar damage (DESIGN.md §4) with per-cell Weibull fields
+57,181 tets, the paper's has 57,153), isotropic scalar damage (docs/design.md §5) with per-cell Weibull fields
 (paper eq. 12, m = 1): Young's modulus of mean 73.5 GPa and shape a = 5, compressive strength of mean 50
 MPa and shape a = 4 (independent seeds; keyed by the original cell index, so the rock is the same for any
 number of MPI ranks; `--weibull-E none --weibull-strength none` makes the rock homogeneous), ν = 0.25
@@ -47,16 +47,17 @@ from meshes.gmsh_shapes import cylinder_mesh
 from rockfrac_fx.case import (
     Curve,
     add_contact_arguments,
+    add_path_arguments,
     add_weibull_arguments,
     case_parser,
     contact,
-    damage_parameters,
+    damage_law,
     run_case,
 )
 from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import Displacement, Face, Fixed, Point
-from rockfrac_fx.materials.damage import TENSION_ONSETS, Damage, DamageParameters
+from rockfrac_fx.materials.damage import TENSION_ONSETS, DamageParameters
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.validate import (
     MODULUS_RANGE,
@@ -98,6 +99,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
                  "σ_t = σ_c/10 with the same multiplier")
     add_weibull_arguments(p, stiffness=5.0, strength=4.0)
     add_contact_arguments(p, residual_bulk=RESIDUAL_BULK)
+    add_path_arguments(p, control="displacement")
     checked(p, "--platens", default="rollers", check=lambda v: check_choice("platens", v, PLATENS),
             help="end conditions: rollers (frictionless platens, pinned base vertices) or clamped")
     checked(p, "--tension-onset", default="stress",
@@ -112,11 +114,6 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def material(domain, args: argparse.Namespace) -> DamageParameters:
-    """Weibull fields of E and the strengths (σ_t = σ_c/10 with the same multiplier), ν uniform."""
-    ratio = DamageParameters().sigma_t / DamageParameters().sigma_c
-    return damage_parameters(domain, args, E=args.E, nu=args.nu, sigma_c=args.sigma_c,
-                             sigma_t=args.sigma_c * ratio, tension_onset=args.tension_onset)
 
 
 def supports(platens: str) -> list[Fixed]:
@@ -126,20 +123,22 @@ def supports(platens: str) -> list[Fixed]:
             Fixed(Point((R, 0.0, 0.0)), (1,))]
 
 
-def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Scene, Damage, float]:
-    """(scene, law, total top displacement [m], negative) of the options."""
+def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
+    """The scene of the options: Weibull fields of E and the strengths (σ_t = σ_c/10 with the same
+    multiplier), ν uniform; the top pushed down (negative total)."""
     domain = cylinder_mesh(comm, height=H, radius=R, size=args.mesh_size)
-    law = Damage(material(domain, args), max_new_damaged=args.max_new_broken)
+    ratio = DamageParameters().sigma_t / DamageParameters().sigma_c
+    law = damage_law(domain, args, E=args.E, nu=args.nu, sigma_c=args.sigma_c, sigma_t=args.sigma_c * ratio,
+                     tension_onset=args.tension_onset)
     epm = ElementPartition(domain, contact(args), grow=True)
     total = -args.steps * args.increment * 1e-3
-    scene = Scene(domain, law, supports(args.platens), [Displacement(Face("zmax"), 2, total)],
-                  solver_options=solver_options(args), epm=epm, name="heterogeneous_cylinder")
-    return scene, law, total
+    return Scene(domain, law, supports(args.platens), [Displacement(Face("zmax"), 2, total)],
+                 solver_options=solver_options(args), epm=epm, name="heterogeneous_cylinder")
 
 
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
-    scene, law, total = build(args)
+    scene = build(args)
 
     def peak_stress(marks: dict) -> dict:
         """The peak as a mean axial stress F/(πr²), absolute and over the mean σ_c."""
@@ -148,10 +147,10 @@ def main(argv: list[str]) -> int:
         stress = marks["peak"]["force"] / (math.pi * R**2)
         return {"peak_stress_MPa": 1e-6 * stress, "peak_stress_over_sigma_c": stress / args.sigma_c}
 
-    return run_case(scene, law, args, title="heterogeneous cylinder in compression", load_scale=total,
+    return run_case(scene, args, title="heterogeneous cylinder in compression",
                     curve=Curve(xlabel="top displacement [mm]", ylabel="axial force [MN]",
                                 x_scale=-1e3, y_scale=-1e-6),
-                    parameters={"height": H, "radius": R, "total_displacement": total},
+                    parameters={"height": H, "radius": R, "total_displacement": scene.total_load},
                     extra_summary=peak_stress)
 
 

@@ -47,15 +47,14 @@ from rockfrac_fx.case import (
     contact,
     damaged_cells,
     run_case,
+    vmib_law,
 )
 from rockfrac_fx.cli import after_parse, checked, solver_options
 from rockfrac_fx.epm.flaws import disc
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import Face, Fixed
-from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
 from rockfrac_fx.run import log0
 from rockfrac_fx.scene import Scene
-from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.validate import (
     STRESS_RANGE,
     STRESS_WHY,
@@ -73,7 +72,7 @@ CONTROLS = ("pressure", "volume")
 PRESSURE_STEP, VOLUME_STEP = 75e3, 2e-7      # the defaults of --pressure-step and --volume-step
 
 
-def main(argv: list[str]) -> int:
+def parser() -> argparse.ArgumentParser:
     p = case_parser(__doc__, out="results/hydraulic_fractures", steps=142, nodes=(30, 44, 30))
     checked(p, "--pressure-step", type=float, default=None, check=lambda v: check_stress("pressure-step", v),
             help=f"with --control pressure: fluid pressure added per step [Pa], in {interval(*STRESS_RANGE)} "
@@ -98,30 +97,37 @@ def main(argv: list[str]) -> int:
     add_contact_arguments(p)
     add_vmib_cut_argument(p)
     after_parse(p, check_control)
-    args = p.parse_args(argv)
-    planes = fracture_planes(args.nodes, args.radius, args.spacing)
+    return p
 
-    domain = box_mesh(MPI.COMM_WORLD, (LX, LY, LZ), tuple(args.nodes))
+
+def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
+    planes = fracture_planes(args.nodes, args.radius, args.spacing)
+    domain = box_mesh(comm, (LX, LY, LZ), tuple(args.nodes))
     flaws = [disc((LX / 2, y, LZ / 2), (0, 1, 0), args.radius, axis=(1, 0, 0), pressurised=True, name=name)
              for y, name in zip(planes, NAMES, strict=True)]
     by_volume = args.control == "volume"
     total = args.steps * (args.volume_step if by_volume else args.pressure_step)
     epm = ElementPartition(domain, contact(args), flaws=flaws, pressure=0.0 if by_volume else total,
                            grow=True)
-    law = VMIB(VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
-               cut_integrity=args.cut_integrity)
     rollers = [Fixed(Face(f"{axis}{end}"), (i,)) for i, axis in enumerate("xyz") for end in ("min", "max")]
-    scene = Scene(domain, law, fixed=rollers, driven=[], solver_options=solver_options(args), epm=epm,
-                  name="hydraulic_fractures", injected_volume=total if by_volume else None)
+    return Scene(domain, vmib_law(args), fixed=rollers, driven=[], solver_options=solver_options(args),
+                 epm=epm,
+                 name="hydraulic_fractures", injected_volume=total if by_volume else None)
 
+
+def main(argv: list[str]) -> int:
+    args = parser().parse_args(argv)
+    scene = build(args)
+    domain, epm = scene.domain, scene.epm
+    planes = fracture_planes(args.nodes, args.radius, args.spacing)
     total_volume = epm.opening_volume(scene.u, scene.dx)
     observables = {"volume_total": lambda: compat.assemble_scalar(total_volume, domain.comm)}
     for name, region in zip(NAMES, slabs(domain, planes), strict=True):
         volume = epm.opening_volume(scene.u, scene.dx, region=region)
         observables[f"volume_{name}"] = lambda f=volume: compat.assemble_scalar(f, domain.comm)
         observables[f"area_{name}"] = lambda r=region: region_area(epm, r)
-        observables[f"damaged_{name}"] = lambda r=region: damaged_cells(law, within=r, cut=epm.cells)
-    if by_volume:
+        observables[f"damaged_{name}"] = lambda r=region: damaged_cells(scene, within=r)
+    if args.control == "volume":
         curve = Curve(x="volume_total", y="pressure", xlabel="injected fluid volume [cm³]",
                       ylabel="fluid pressure [MPa]", x_scale=1e6, y_scale=1e-6)
     else:
@@ -130,9 +136,8 @@ def main(argv: list[str]) -> int:
     control = scene.volume_control
     if control is not None:
         observables["compliance_growth"] = lambda: control.compliance_growth
-    code = run_case(scene, law, args, title="three hydraulic fractures", load_scale=total,
-                    load_name=args.control, curve=curve, observables=observables,
-                    parameters={"fracture_planes_y": planes},
+    code = run_case(scene, args, title="three hydraulic fractures", load_name=args.control, curve=curve,
+                    observables=observables, parameters={"fracture_planes_y": planes},
                     extra_summary=lambda marks: {"mechanism": control.mechanism} if control else {})
     if control is not None and control.mechanism is not None:
         log0(domain.comm, "warning: from an injected volume of {volume:.4g} m³ (pressure {pressure:.4g} Pa) "

@@ -5,7 +5,7 @@ disc flaw of radius 0.02 m inclined 45° to the load axis (its normal (−1, 0, 
 plane); the default mesh is the paper's (143,178 tets refined around the disc; the paper has 142,480).
 The top face moves down by Δd per step. The disc cuts its cells before the first step; their faces
 carry contact (frictionless by default: the paper's K_s = 1e-8 GPa; Coulomb with `--friction`), so the
-closed flaw slides and loads its rim in mixed mode II/III. Rock: isotropic scalar damage (DESIGN.md §4)
+closed flaw slides and loads its rim in mixed mode II/III. Rock: isotropic scalar damage (docs/design.md §5)
 with Table 3's E = 73.5 GPa, ν = 0.25 and critical stress σ_c = 50 MPa — exactly the
 DamageParameters defaults; Table 3 gives no σ_t, φ, λ, D_c nor heterogeneity, so these keep the
 defaults (σ_t = 5 MPa, φ = 30°, λ = 0.1, D_c = 0.95) and the rock is homogeneous unless
@@ -48,10 +48,11 @@ from rockfrac_fx import compat
 from rockfrac_fx.case import (
     Curve,
     add_contact_arguments,
+    add_path_arguments,
     add_weibull_arguments,
     case_parser,
     contact,
-    damage_parameters,
+    damage_law,
     run_case,
 )
 from rockfrac_fx.cli import checked, solver_options
@@ -59,7 +60,7 @@ from rockfrac_fx.epm.flaws import Flaw, disc, inclined_normal
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.epm.partition import cut_tetrahedra
 from rockfrac_fx.loading import Displacement, Face, Fixed, Point
-from rockfrac_fx.materials.damage import TENSION_ONSETS, Damage, DamageParameters
+from rockfrac_fx.materials.damage import TENSION_ONSETS
 from rockfrac_fx.output import gather_cells
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.validate import check_choice, check_finite_range, run_cli
@@ -96,6 +97,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
             check=lambda v: check_choice("tension-onset", v, TENSION_ONSETS),
             help="tensile failure by the principal strain (paper eq. 11) or by the principal stress")
     add_weibull_arguments(p, stiffness=None, strength=None)
+    add_path_arguments(p, control="displacement")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -110,25 +112,20 @@ def flaw(args: argparse.Namespace) -> Flaw:
                 axis=(0.0, 1.0, 0.0), name="circular crack")
 
 
-def material(domain, args: argparse.Namespace) -> DamageParameters:
-    """Table 3 = the defaults; optional Weibull fields (σ_t scaled by the same multiplier as σ_c)."""
-    return damage_parameters(domain, args, tension_onset=args.tension_onset)
-
-
-def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Scene, Damage, float]:
-    """(scene, law, total top displacement [m], negative) of the options."""
+def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
+    """The scene of the options: Table 3 damage rock (the defaults), optional Weibull fields (σ_t
+    scaled by the same multiplier as σ_c), the disc flaw, the top pushed down (negative total)."""
     crack = flaw(args)
     domain = prism_mesh(comm, LX, LY, LZ, size=args.mesh_size, refine_radius=args.radius,
                         refine_normal=tuple(crack.normal), refine_size=args.refine_size)
-    law = Damage(material(domain, args), max_new_damaged=args.max_new_broken)
+    law = damage_law(domain, args, tension_onset=args.tension_onset)
     epm = ElementPartition(domain, contact(args), flaws=[crack], grow=True)
     total = -args.steps * args.increment * 1e-3
     # rollers on both ends; one base corner pinned in x, y and a second in y: no rigid motion
     fixed = [Fixed(Face("zmin"), (2,)), Fixed(Point((0.0, 0.0, 0.0)), (0, 1)),
              Fixed(Point((LX, 0.0, 0.0)), (1,))]
-    scene = Scene(domain, law, fixed, [Displacement(Face("zmax"), 2, total)],
-                  solver_options=solver_options(args), epm=epm, name="prism_circular_crack")
-    return scene, law, total
+    return Scene(domain, law, fixed, [Displacement(Face("zmax"), 2, total)],
+                 solver_options=solver_options(args), epm=epm, name="prism_circular_crack")
 
 
 def plane_traces(polygons: np.ndarray, y0: float) -> np.ndarray:
@@ -149,14 +146,14 @@ def plane_traces(polygons: np.ndarray, y0: float) -> np.ndarray:
     return np.array(segments).reshape(-1, 2, 2)
 
 
-def section_figure(scene: Scene, law: Damage, path: Path, radius: float, dip: float, title: str) -> None:
+def section_figure(scene: Scene, path: Path, radius: float, dip: float, title: str) -> None:
     """section_y.png: the cells the plane y = 0.05 m cuts, coloured by damage (cut cells grey), with the
     traces of the crack polygons (collective; rank 0 draws)."""
     domain, epm = scene.domain, scene.epm
     vertices = compat.cell_vertex_coordinates(domain)
     y = vertices[:, :, 1]
     crossing = (y.min(axis=1) < SECTION_Y) & (y.max(axis=1) > SECTION_Y)
-    D = np.where(epm.cells.mask, np.nan, law.history.damage())   # cut cells: the crack, drawn grey
+    D = np.where(epm.cells.mask, np.nan, scene.material.damage())   # cut cells: the crack, drawn grey
     cells = gather_cells(domain, crossing, D)
     n = compat.owned_cells(domain)
     parts = domain.comm.gather(epm.cells.partition.polygon[epm.cells.partition.cells < n], root=0)
@@ -193,17 +190,17 @@ def section_figure(scene: Scene, law: Damage, path: Path, radius: float, dip: fl
 
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
-    scene, law, total = build(args)
+    scene = build(args)
     initial_cut = scene.epm.cells.count()
     title = f"{args.dip:g}° circular crack in a prism"
-    code = run_case(scene, law, args, title=title, load_scale=total,
+    code = run_case(scene, args, title=title,
                     curve=Curve(xlabel="top displacement [mm]", ylabel="axial force [kN]",
                                 x_scale=-1e3, y_scale=-1e-3),
-                    parameters={"lengths": [LX, LY, LZ], "total_displacement": total},
+                    parameters={"lengths": [LX, LY, LZ], "total_displacement": scene.total_load},
                     extra_summary=lambda marks: {"initial_cut_cells": initial_cut,
                                                  "disc_area": math.pi * args.radius**2,
                                                  "section_figure": "section_y.png"})
-    section_figure(scene, law, Path(args.out) / "section_y.png", args.radius, args.dip, title)
+    section_figure(scene, Path(args.out) / "section_y.png", args.radius, args.dip, title)
     return code
 
 

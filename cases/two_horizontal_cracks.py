@@ -17,20 +17,28 @@ fully softened cell); the flaw planes are put half a cell off the grid's node pl
     make two-horizontal-cracks   # bin/fx mpirun -n 2 python3 cases/two_horizontal_cracks.py
 """
 
+import argparse
 import math
 import sys
 
 from mpi4py import MPI
 
 from meshes.box import box_mesh, grid_spacing, mid_layer
-from rockfrac_fx.case import add_contact_arguments, add_vmib_cut_argument, case_parser, contact, run_case
+from rockfrac_fx.case import (
+    add_contact_arguments,
+    add_path_arguments,
+    add_vmib_cut_argument,
+    case_parser,
+    contact,
+    run_case,
+    vmib_law,
+)
 from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.epm.flaws import rectangle
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import Displacement, Face, Fixed, Point
-from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
+from rockfrac_fx.materials.vmib import VMIBParameters
 from rockfrac_fx.scene import Scene
-from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
 
 L = 1.0
@@ -61,7 +69,7 @@ def crack_planes(nodes, length: float, overlap: float, spacing: float) -> list[f
     return planes
 
 
-def main(argv: list[str]) -> int:
+def parser() -> argparse.ArgumentParser:
     p = case_parser(__doc__, out="results/two_horizontal_cracks", steps=120, nodes=(12, 24, 34))
     checked(p, "--increment", type=float, default=0.025,
             check=lambda v: check_finite_range("increment", v, low=0.0, high=1.0, low_open=True),
@@ -79,25 +87,30 @@ def main(argv: list[str]) -> int:
             help="vertical distance between the crack planes [m], in (0, 0.5]")
     add_contact_arguments(p)
     add_vmib_cut_argument(p)
-    args = p.parse_args(argv)
+    add_path_arguments(p)
+    return p
+
+
+def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
     params = VMIBParameters()
     planes = crack_planes(args.nodes, args.length, args.overlap, args.spacing)
     half = args.length / 2
-
-    domain = box_mesh(MPI.COMM_WORLD, (L, L, L), tuple(args.nodes))
+    domain = box_mesh(comm, (L, L, L), tuple(args.nodes))
     flaws = [rectangle((L / 2, L / 2 + sign * (half - args.overlap / 2), z), (0, 0, 1), (0, 1, 0), half, L,
                        name=name) for sign, z, name in zip((-1, 1), planes, ("lower", "upper"), strict=True)]
     epm = ElementPartition(domain, contact(args), flaws=flaws, grow=True)
-    law = VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken,
-               cut_integrity=args.cut_integrity)
     total = args.steps * args.increment * params.eps_t * L
     centre = (L / 2, L / 2)
-    scene = Scene(domain, law,
-                  fixed=[Fixed(Face("zmin"), (2,)), Fixed(Point((*centre, 0.0)), (0, 1)),
-                         Fixed(Point((*centre, L)), (0, 1))],
-                  driven=[Displacement(Face("zmax"), 2, total)],
-                  solver_options=solver_options(args), epm=epm, name="two_horizontal_cracks")
-    return run_case(scene, law, args, title="two horizontal cracks in tension", load_scale=total)
+    return Scene(domain, vmib_law(args, params),
+                 fixed=[Fixed(Face("zmin"), (2,)), Fixed(Point((*centre, 0.0)), (0, 1)),
+                        Fixed(Point((*centre, L)), (0, 1))],
+                 driven=[Displacement(Face("zmax"), 2, total)],
+                 solver_options=solver_options(args), epm=epm, name="two_horizontal_cracks")
+
+
+def main(argv: list[str]) -> int:
+    args = parser().parse_args(argv)
+    return run_case(build(args), args, title="two horizontal cracks in tension")
 
 
 if __name__ == "__main__":

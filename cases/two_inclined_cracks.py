@@ -52,10 +52,15 @@ from cases.cube_compression import (
     compression_scene,
     off_node_shift,
 )
-from rockfrac_fx.case import add_contact_arguments, add_vmib_cut_argument, case_parser, run_case
+from rockfrac_fx.case import (
+    add_contact_arguments,
+    add_path_arguments,
+    add_vmib_cut_argument,
+    case_parser,
+    run_case,
+)
 from rockfrac_fx.cli import checked
 from rockfrac_fx.epm.flaws import Flaw, dip_vector, inclined_normal, rectangle
-from rockfrac_fx.materials.vmib import VMIB
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
 
@@ -131,6 +136,7 @@ def parser() -> argparse.ArgumentParser:
                  "overlap along the dip at least a cell apart")
     add_contact_arguments(p)
     add_vmib_cut_argument(p)
+    add_path_arguments(p)
     return p
 
 
@@ -142,8 +148,8 @@ def check(args: argparse.Namespace) -> None:
     check_bridge(args.bridge)
 
 
-def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Scene, VMIB, float]:
-    """(scene, law, total shortening) of the checked options."""
+def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
+    """The scene of the checked options."""
     check(args)
     flaws = inclined_flaws(args.nodes, args.flaw_length, args.angle, tuple(args.bridge))
     return compression_scene(args, flaws, "two_inclined_cracks", comm)
@@ -151,9 +157,9 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[Sc
 
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
-    scene, law, total = build(args)
+    scene = build(args)
     built = built_half_lengths(scene.epm.flaws)
-    return run_case(scene, law, args, title="two inclined cracks, uniaxial compression", load_scale=-total,
+    return run_case(scene, args, title="two inclined cracks, uniaxial compression",
                     curve=COMPRESSION, parameters={"built_half_lengths": built,
                                                    "built_flaw_length": 2 * built["upper"][0]})
 

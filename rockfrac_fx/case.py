@@ -4,7 +4,7 @@ A case script builds only its scene (mesh, flaws, material, loading) and hands i
 
     args = case_parser(__doc__, out="results/two_cracks", steps=120, nodes=(12, 24, 34)).parse_args(argv)
     ...                                   # mesh, flaws, law, scene
-    return run_case(scene, law, args, title="two horizontal cracks", load_scale=total)
+    return run_case(scene, args, title="two horizontal cracks")
 
 `run_case` records per step the load, the reaction of the first driven face (if any), the damaged
 cells, the cut cells and the crack area (plus the case's own observables), writes history.csv, the
@@ -15,7 +15,6 @@ three PNG figures: the load curve, the damaged cells and the crack surface.
 from __future__ import annotations
 
 import argparse
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -24,15 +23,17 @@ from dolfinx import fem
 
 from rockfrac_fx import compat
 from rockfrac_fx.cli import add_common_arguments, checked, stepper_options
-from rockfrac_fx.epm.contact import ContactParameters, CutCells
+from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.heterogeneity import weibull_field
 from rockfrac_fx.loading import bounding_box
 from rockfrac_fx.materials.damage import Damage, DamageParameters
-from rockfrac_fx.materials.vmib import VMIB
+from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
 from rockfrac_fx.output import gather_cells, plot_curve, render_cells, render_cracks
 from rockfrac_fx.run import Run, log0
 from rockfrac_fx.scene import Scene
-from rockfrac_fx.validate import check_finite_range, check_int_range
+from rockfrac_fx.sphere import get_rule
+from rockfrac_fx.stepping import CONTROLS
+from rockfrac_fx.validate import check_choice, check_finite_range, check_int_range
 
 MAX_NODES = 400
 
@@ -56,6 +57,20 @@ def case_parser(doc: str, out: str, steps: int, rule: str | None = "bazant-oh-21
     return p
 
 
+def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation") -> None:
+    """`--control` and `--end-force` of a displacement-driven case (read by cli.stepper_options)."""
+    checked(p, "--control", default=control, check=lambda v: check_choice("control", v, CONTROLS),
+            help="how the steps follow the load path: displacement (each step adds 1/steps of the "
+                 "imposed displacement; past a snap-back it can only cut back, break cells explicitly or "
+                 "jump) or dissipation (from the first dissipating steps on each step dissipates a "
+                 "prescribed energy and the imposed displacement is an unknown: the snap-back branch "
+                 "is traced)")
+    checked(p, "--end-force", type=float, default=0.01,
+            check=lambda v: check_finite_range("end-force", v, low=0.0, high=1.0, high_open=True),
+            help="end the run (exit 0, summary.json end = separated) once the reaction has fallen below "
+                 "this fraction of its peak, in [0, 1); 0: run to the full imposed displacement")
+
+
 def add_contact_arguments(p: argparse.ArgumentParser, residual_bulk: float = ContactParameters.residual_bulk
                           ) -> None:
     """`--friction` and `--residual-bulk`: the element partition's contact knobs (read by `contact`)."""
@@ -77,6 +92,19 @@ def add_vmib_cut_argument(p: argparse.ArgumentParser) -> None:
             help="cut a VMIB cell once its worst bond's integrity falls to this, in (0, 1): 0.01 fully "
                  "softened; exp(-1/n) (0.7788 for n = 4) at the bond's peak: the crack takes over before "
                  "the cell softens, robust where softening cells stall Newton")
+
+
+def vmib_law(args: argparse.Namespace, params: VMIBParameters | None = None) -> VMIB:
+    """The VMIB law of a case: `params` (default: the paper's Table 1 rock) with the options --rule,
+    --max-new-broken and --cut-integrity."""
+    return VMIB(params or VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
+                cut_integrity=args.cut_integrity)
+
+
+def damage_law(domain, args: argparse.Namespace, **uniform) -> Damage:
+    """The damage law of a case: `uniform` parameters over the defaults, the Weibull fields of
+    `add_weibull_arguments` (`damage_parameters`) and --max-new-broken."""
+    return Damage(damage_parameters(domain, args, **uniform), max_new_damaged=args.max_new_broken)
 
 
 def contact(args: argparse.Namespace) -> ContactParameters:
@@ -129,49 +157,18 @@ def damage_parameters(domain, args: argparse.Namespace, **uniform) -> DamagePara
     return replace(p, **fields) if fields else p
 
 
-def damage_field(law: VMIB | Damage) -> tuple[fem.Function, np.ndarray]:
-    """The law's DG0 state field to write (VMIB: bond integrity; damage: D) and the damage measure in
-    [0, 1] per local cell (VMIB: 1 − integrity; damage: D)."""
-    if isinstance(law, VMIB):
-        return law.history.integrity, 1.0 - law.history.integrity.x.array
-    return law.D, law.D.x.array
-
-
-def damaged_cells(law: VMIB | Damage, threshold: float = 0.1, within: fem.Function | None = None,
-                  cut: CutCells | None = None) -> int:
+def damaged_cells(scene: Scene, threshold: float = 0.1, within: fem.Function | None = None) -> int:
     """Global number of owned cells whose damage measure exceeds `threshold` (default 0.1, as in the
     damage figure: VMIB bond integrity below 0.9, softening has begun), among the cells where the
-    DG0 0/1 field `within` is 1 and, given the element partition's `cut` cells, not cut (a cut cell is
-    crack: its strain carries the opening or slip and its damage no longer means anything)."""
-    n = law.history.n_owned
-    damaged = damage_field(law)[1][:n] > threshold
+    DG0 0/1 field `within` is 1, and not cut (a cut cell is crack: its strain carries the opening or
+    slip and its damage no longer means anything)."""
+    n = compat.owned_cells(scene.domain)
+    damaged = scene.material.damage()[:n] > threshold
     if within is not None:
         damaged &= within.x.array[:n] > 0.5
-    if cut is not None:
-        damaged &= ~cut.mask[:n]
-    local = int(np.count_nonzero(damaged))
-    return int(law.history.comm.allreduce(local))
-
-
-def material_parameters(law: VMIB | Damage) -> dict:
-    """The law's parameters as numbers for summary.json; a heterogeneous one (a Weibull field) as its
-    mean over the mesh's cells, summed exactly in original cell order: the same on any number of ranks
-    (a restart compares these numbers)."""
-    if isinstance(law, VMIB):
-        names = ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")
-        return {name: float(getattr(law.params, name)) for name in names} | {"rule": law.rule.name}
-    values: dict = {"tension_onset": law.params.tension_onset, "D_max": law.params.D_max}
-    comm, n = law.history.comm, law.history.n_owned
-    keys = compat.original_cell_index(law.D.function_space.mesh)[:n]
-    for name, c in law.const.items():
-        if isinstance(c, fem.Function):
-            parts = comm.allgather((keys, c.x.array[:n]))                       # DG0: dof = cell
-            order = np.argsort(np.concatenate([p[0] for p in parts]))
-            cells = np.concatenate([p[1] for p in parts])[order]
-            values[f"{name}_mean"] = math.fsum(cells) / len(cells)
-        else:
-            values[name] = float(c.value)
-    return values
+    if scene.epm is not None:
+        damaged &= ~scene.epm.cells.mask[:n]
+    return int(scene.domain.comm.allreduce(int(np.count_nonzero(damaged))))
 
 
 @dataclass(frozen=True)
@@ -185,8 +182,8 @@ class Curve:
     y_scale: float = 1e-3
 
 
-def run_case(scene: Scene, law: VMIB | Damage, args: argparse.Namespace, *, title: str, load_scale: float,
-             load_name: str = "displacement", curve: Curve = Curve(),
+def run_case(scene: Scene, args: argparse.Namespace, *, title: str, load_name: str = "displacement",
+             curve: Curve = Curve(),
              observables: dict[str, Callable[[], float]] | None = None, parameters: dict | None = None,
              extra_summary: Callable[[dict], dict] | None = None) -> int:
     """Step the scene to the full load with the standard observables and outputs; the exit code.
@@ -196,25 +193,25 @@ def run_case(scene: Scene, law: VMIB | Damage, args: argparse.Namespace, *, titl
     beyond the flaws) and `peak` (largest |force|),
     each {step, load, force} or None, and `peak_force`; `extra_summary(milestones)` adds the case's own."""
     domain, epm = scene.domain, scene.epm
-    cut = epm.cells if epm is not None else None
     standard: dict[str, Callable[[], float]] = {}
     if epm is not None and epm.pressure is not None:
         standard["pressure"] = lambda: float(epm.pressure.value)
     if scene.boundary.values:
         standard[load_name] = lambda: scene.boundary.values[0].value.item()
         standard["force"] = lambda: scene.reactions()[0]
-    standard["damaged_cells"] = lambda: damaged_cells(law, cut=cut)
+    if scene.material.damage is not None:
+        standard["damaged_cells"] = lambda: damaged_cells(scene)
     initial_cut = 0
     if epm is not None:
         standard |= {"cut_cells": epm.cells.count, "crack_area": epm.cells.area}
         initial_cut = epm.cells.count()
-    field, _ = damage_field(law)
+    fields = [scene.u] + ([scene.material.output] if scene.material.output is not None else [])
     log0(domain.comm, f"{scene.name}: {domain.topology.index_map(3).size_global} tets, "
                       f"{initial_cut} cells cut by flaws, {domain.comm.size} rank(s)")
-    run = Run(scene, args.out, stepper_options(args), fields=[scene.u, field],
+    run = Run(scene, args.out, stepper_options(args, path=scene.path is not None), fields=fields,
               observables=standard | (observables or {}),
-              parameters=vars(args) | material_parameters(law) | (parameters or {}),
-              load_scale=load_scale, load_name=load_name,
+              parameters=vars(args) | scene.material.parameters | (parameters or {}),
+              load_scale=scene.total_load, load_name=load_name,
               checkpoint_every=args.checkpoint_every, restart=args.restart)
 
     def summary() -> dict:
@@ -222,14 +219,14 @@ def run_case(scene: Scene, law: VMIB | Damage, args: argparse.Namespace, *, titl
         return marks | (extra_summary(marks) if extra_summary is not None else {})
 
     code = run.execute(extra_summary=summary)
-    figures(run, law, title, curve)
+    figures(run, title, curve)
     return code
 
 
 def milestones(run: Run, load_name: str, initial_cut: int | None) -> dict:
     """First damage, first growth (initial_cut: cells cut by the flaws; None: no partition) and the peak
     of the recorded steps, each {step, load, force} (None: not reached)."""
-    columns = {name: run.column(name) for name in ("step", "load", "damaged_cells")}
+    columns = {name: run.column(name) for name in ("step", "load")}
     force = np.abs(run.column("force")) if "force" in run.observables else None
 
     def at(mask: np.ndarray) -> dict | None:
@@ -239,7 +236,9 @@ def milestones(run: Run, load_name: str, initial_cut: int | None) -> dict:
         mark = {"step": int(columns["step"][i]), load_name: float(columns["load"][i])}
         return mark | ({"force": float(force[i])} if force is not None else {})
 
-    marks = {"first_damage": at(columns["damaged_cells"] > 0)}
+    marks = {}
+    if "damaged_cells" in run.observables:
+        marks["first_damage"] = at(run.column("damaged_cells") > 0)
     if initial_cut is not None:
         marks["first_growth"] = at(run.column("cut_cells") > initial_cut)
     if force is not None:
@@ -248,11 +247,12 @@ def milestones(run: Run, load_name: str, initial_cut: int | None) -> dict:
     return marks
 
 
-def figures(run: Run, law: VMIB | Damage, title: str, curve: Curve) -> None:
-    """load_curve.png, damage.png (cells with damage > 0.1) and cracks.png in the run's directory."""
+def figures(run: Run, title: str, curve: Curve) -> None:
+    """load_curve.png, damage.png (cells with damage > 0.1, where the law has a damage measure) and
+    cracks.png in the run's directory."""
     domain = run.scene.domain
-    _, damage = damage_field(law)
-    gathered = gather_cells(domain, damage > 0.1, damage)
+    measure = run.scene.material.damage
+    gathered = gather_cells(domain, measure() > 0.1, measure()) if measure is not None else None
     lo, hi = bounding_box(domain)
     if domain.comm.rank != 0:
         return
@@ -260,7 +260,8 @@ def figures(run: Run, law: VMIB | Damage, title: str, curve: Curve) -> None:
     x, y = curve.x_scale * run.column(curve.x), curve.y_scale * run.column(curve.y)
     plot_curve(out / "load_curve.png", x, y, curve.xlabel, curve.ylabel, title, run.column("unstable") > 0)
     bounds = np.array([lo, hi])
-    render_cells(out / "damage.png", *gathered, bounds, f"{title}: damage (cells > 0.1)", "damage")
+    if gathered is not None:
+        render_cells(out / "damage.png", *gathered, bounds, f"{title}: damage (cells > 0.1)", "damage")
     if run.crack_polygons is not None:
         render_cracks(out / "cracks.png", run.crack_polygons, bounds,
                       f"{title}: crack surface ({len(run.crack_polygons)} cut cells)")

@@ -1,17 +1,12 @@
-"""Checkpoint and restart: the full state of a scene, keyed so that any number of ranks can read it.
+"""Checkpoint and restart: the state of every stateful part, keyed so that any number of ranks can read it.
 
-    save(scene, out / "checkpoint", {"step": 5, "fraction": 0.5, ...})   # collective
-    state = load(scene, out / "checkpoint")                               # collective; the dict back
+    save(parts, comm, out / "checkpoint", {"step": 5, ...})   # collective
+    extra = load(parts, out / "checkpoint")                     # collective; the dict back
 
-What is saved: the displacement (one row per ORIGINAL input node, from the P1 dof ↔ geometry node
-relation), every DG0 state field (bond history κ_max or damage D, the cut-cell fields cut, pressurised,
-weight, normal, gap; one row per ORIGINAL cell index), the per-cell damage mode, and the owned cut cells
-of the element partition (normal, side_b, kind, polygon, area, gap_vector keyed by original cell index,
-with the input nodes of each cell's vertices so that side_b follows a different local vertex order).
-The caller's dict (step, load fraction, next increment, history rows, parameters with the RNG seeds)
-goes to state.json, together with the solver's force scale (its absolute Newton tolerance) and, under
-volume control, the fluid pressure (an unknown there), the first step's injection compliance and the
-mechanism flag.
+`parts` are `rockfrac_fx.state.Stateful` (a scene's `stateful` and the load stepper): each declares
+its own `State`, so this module knows no part by name and a new part is checkpointed by being listed.
+Cell rows are gathered by ORIGINAL cell index, node rows (P1 dof blocks) by ORIGINAL input node index,
+values go to JSON. The caller's dict (history rows, parameters with the RNG seeds) goes to state.json.
 
 Rank 0 gathers everything into one state-NNNNNN.npz, written to a temporary name and renamed, then
 replaces state.json (which names the npz) the same way, and only then deletes older npz files: a run
@@ -30,39 +25,11 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from rockfrac_fx import compat
-from rockfrac_fx.epm.partition import Partition, merge
 from rockfrac_fx.output import write_json_atomic
+from rockfrac_fx.state import State, Stateful
 
 STATE = "state.json"
-FORMAT = 1
-PARTITION_FIELDS = ("normal", "side_b", "kind", "polygon", "area", "gap_vector")
-
-
-def _cell_fields(scene) -> dict[str, fem.Function]:
-    """DG0 state fields of the scene: the law's history and the cut-cell fields."""
-    fields = {}
-    for hooks in scene.hooks.hooks:
-        law = getattr(hooks, "law", None)
-        for attr in ("kappa_max", "D"):
-            f = getattr(law, attr, None)
-            if isinstance(f, fem.Function):
-                fields[f"law.{attr}"] = f
-    if scene.epm is not None:
-        for name in ("cut", "pressurised", "weight", "normal", "gap"):
-            fields[f"cut.{name}"] = getattr(scene.epm.cells, name)
-    return fields
-
-
-def _cell_arrays(scene) -> dict[str, np.ndarray]:
-    """Numpy state per local cell (cell order): the damage law's failure mode."""
-    modes = [h.mode for h in scene.hooks.hooks if isinstance(getattr(h, "mode", None), np.ndarray)]
-    return {"law.mode": modes[0]} if modes else {}
-
-
-def _dg0_view(f: fem.Function) -> tuple[np.ndarray, np.ndarray]:
-    """(values as (dofs, block size), dof of every local cell)."""
-    dofs, bs = compat.cell_dofs(f.function_space)
-    return f.x.array.reshape(-1, bs), dofs[:, 0]
+FORMAT = 2
 
 
 def _gather(comm: MPI.Comm, keys: np.ndarray, values: np.ndarray) -> np.ndarray | None:
@@ -77,56 +44,44 @@ def _gather(comm: MPI.Comm, keys: np.ndarray, values: np.ndarray) -> np.ndarray 
     return out
 
 
-def _gather_sorted(comm: MPI.Comm, keys: np.ndarray, arrays: dict[str, np.ndarray]) -> dict | None:
-    """Rows of every rank on rank 0, sorted by key (keys unique across ranks)."""
-    parts = comm.gather((keys, arrays), root=0)
-    if comm.rank != 0:
-        return None
-    all_keys = np.concatenate([k for k, _ in parts])
-    order = np.argsort(all_keys, kind="stable")
-    out = {name: np.concatenate([a[name] for _, a in parts])[order] for name in arrays}
-    return out | {"keys": all_keys[order]}
+class _Keys:
+    """Rank-independent keys of the local rows: original cell and input node indices."""
+
+    def __init__(self, space: fem.FunctionSpace):
+        domain = space.mesh
+        self.n_cells = compat.owned_cells(domain)
+        self.cells = compat.original_cell_index(domain)
+        self.n_nodes = space.dofmap.index_map.size_local
+        self.nodes = compat.dof_input_node_index(space)
 
 
-def save(scene, directory: str | os.PathLike, state: dict) -> Path:
-    """Write the scene's state and the JSON-able `state` (must hold "step") to `directory` (collective).
-    Returns the path of state.json."""
-    comm = scene.domain.comm
+def save(parts: list[Stateful], space: fem.FunctionSpace, directory: str | os.PathLike, extra: dict,
+         step: int) -> Path:
+    """Write the parts' states and the JSON-able `extra` to `directory` (collective); `space` is the
+    displacement space (its mesh's cells and P1 nodes key the rows). Returns the path of state.json."""
+    comm = space.mesh.comm
     directory = Path(directory)
-    domain, u = scene.domain, scene.u
-    n_owned = compat.owned_cells(domain)
-    cells = compat.original_cell_index(domain)[:n_owned]
-    arrays = {}
-    n_dofs = u.function_space.dofmap.index_map.size_local
-    values = u.x.array.reshape(-1, u.function_space.dofmap.index_map_bs)[:n_dofs]
-    arrays["node.u"] = _gather(comm, compat.dof_input_node_index(u.function_space)[:n_dofs], values)
-    for name, f in _cell_fields(scene).items():
-        values, dofs = _dg0_view(f)
-        arrays[f"cell.{name}"] = _gather(comm, cells, values[dofs[:n_owned]])
-    for name, a in _cell_arrays(scene).items():
-        arrays[f"cell.{name}"] = _gather(comm, cells, a[:n_owned])
-    if scene.epm is not None:
-        part = scene.epm.cells.partition
-        owned = {name: getattr(part, name) for name in PARTITION_FIELDS}
-        owned["vertices"] = compat.cell_input_vertices(domain)[part.cells]
-        gathered = _gather_sorted(comm, compat.original_cell_index(domain)[part.cells], owned)
-        if gathered is not None:
-            arrays |= {f"part.{name}": a for name, a in gathered.items()}
+    keys = _Keys(space)
+    arrays, values = {}, {}
+    for part in parts:
+        state = part.state()
+        for name, a in state.cells.items():
+            arrays[f"cell.{part.key}.{name}"] = _gather(comm, keys.cells[: keys.n_cells], a[: keys.n_cells])
+        for name, a in state.nodes.items():
+            arrays[f"node.{part.key}.{name}"] = _gather(comm, keys.nodes[: keys.n_nodes], a[: keys.n_nodes])
+        values[part.key] = state.values
     path = directory / STATE
     if comm.rank == 0:
         directory.mkdir(parents=True, exist_ok=True)
-        npz = f"state-{int(state['step']):06d}.npz"
+        npz = f"state-{int(step):06d}.npz"
         tmp = directory / (npz + ".tmp")
         with open(tmp, "wb") as f:
             np.savez(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, directory / npz)
-        meta = {"format": FORMAT, "arrays": npz, "ranks": comm.size,
-                "solver_force_scale": float(scene.solver.force_scale)}
-        if scene.volume_control is not None:
-            meta |= scene.volume_control.state()
-        write_json_atomic(path, meta | state)
+        write_json_atomic(path, {"format": FORMAT, "arrays": npz, "ranks": comm.size, "step": int(step),
+                                 "parts": values} | extra)
         for old in directory.glob("state-*.npz"):
             if old.name != npz:
                 old.unlink()
@@ -143,47 +98,23 @@ def read_state(directory: str | os.PathLike) -> dict:
     return state
 
 
-def load(scene, directory: str | os.PathLike) -> dict:
-    """Restore the scene's state from `directory` (collective; any number of ranks). Returns the JSON
-    state (step, fraction, ... as saved); the load is set to its fraction."""
+def read_arrays(directory: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The arrays of the checkpoint in `directory`, by name (`cell.<part>.<name>`, `node.<part>.<name>`)."""
     directory = Path(directory)
-    state = read_state(directory)
-    domain, u = scene.domain, scene.u
-    with np.load(directory / state["arrays"]) as data:
-        saved = {name: data[name] for name in data.files}
-    nodes = compat.dof_input_node_index(u.function_space)
-    u.x.array.reshape(-1, u.function_space.dofmap.index_map_bs)[:] = saved["node.u"][nodes]
-    u.x.scatter_forward()
-    cells = compat.original_cell_index(domain)
-    for name, f in _cell_fields(scene).items():
-        values, dofs = _dg0_view(f)
-        values[dofs] = saved[f"cell.{name}"][cells]
-        f.x.scatter_forward()
-    for name, a in _cell_arrays(scene).items():
-        a[:] = saved[f"cell.{name}"][cells]
-    if scene.epm is not None:
-        scene.epm.cells.partition = _owned_partition(domain, saved)
-    for hooks in scene.hooks.hooks:
-        if hasattr(hooks, "update_integrity"):
-            hooks.update_integrity()
-    scene.solver.set_force_scale(float(state["solver_force_scale"]))
-    scene.set_load(float(state["fraction"]))
-    if scene.volume_control is not None:
-        scene.volume_control.restore_state(state)
-    return state
+    with np.load(directory / read_state(directory)["arrays"]) as data:
+        return {name: data[name] for name in data.files}
 
 
-def _owned_partition(domain, saved: dict) -> Partition:
-    """The saved cut cells this rank owns, with local cell indices and side_b in local vertex order."""
-    n_owned = compat.owned_cells(domain)
-    original = compat.original_cell_index(domain)[:n_owned]
-    order = np.argsort(original)
-    keys = saved["part.keys"]
-    pos = np.searchsorted(original[order], keys).clip(max=max(n_owned - 1, 0))
-    mine = (original[order][pos] == keys) if n_owned else np.zeros(len(keys), dtype=bool)
-    local = order[pos[mine]].astype(np.int64)
-    arrays = {name: saved[f"part.{name}"][mine] for name in PARTITION_FIELDS}
-    # side_b per vertex: match the saved vertices' input nodes to this rank's local vertex order
-    same = compat.cell_input_vertices(domain)[local][:, :, None] == saved["part.vertices"][mine][:, None, :]
-    arrays["side_b"] = np.take_along_axis(arrays["side_b"], same.argmax(axis=2), axis=1)
-    return merge(Partition.empty(), Partition(cells=local, **arrays))
+def load(parts: list[Stateful], space: fem.FunctionSpace, directory: str | os.PathLike) -> dict:
+    """Restore every part from `directory` (collective; any number of ranks), in the order given.
+    Returns the JSON state (the caller's dict as saved, with "parts")."""
+    meta = read_state(directory)
+    saved = read_arrays(directory)
+    keys = _Keys(space)
+    for part in parts:
+        cells = {name.split(".", 2)[2]: a[keys.cells] for name, a in saved.items()
+                 if name.startswith(f"cell.{part.key}.")}
+        nodes = {name.split(".", 2)[2]: a[keys.nodes] for name, a in saved.items()
+                 if name.startswith(f"node.{part.key}.")}
+        part.restore_state(State(cells, nodes, meta["parts"][part.key]))
+    return meta

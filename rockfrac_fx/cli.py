@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import re
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -158,20 +159,15 @@ def add_common_arguments(p: argparse.ArgumentParser, out: str, rule: str | None 
 
 
 def solver_options(args: argparse.Namespace) -> SolverOptions:
-    check_choice("linear-solver", args.linear_solver, LINEAR_SOLVERS)
-    check_finite_range("rtol", args.rtol, low=1e-14, high=1e-2)
-    check_int_range("max-newton", args.max_newton, low=1, high=1000)
-    if getattr(args, "rule", None) is not None:
-        check_rule(args.rule)
-    check_choice("line-search", args.line_search, LINE_SEARCHES)
     return SolverOptions(linear_solver=args.linear_solver, rtol=args.rtol, max_iterations=args.max_newton,
                          line_search=args.line_search)
 
 
-def stepper_options(args: argparse.Namespace) -> StepperOptions:
-    check_int_range("steps", args.steps, low=1, high=MAX_STEPS)
-    check_finite_range("min-step", args.min_step, low=0.0, high=1.0, low_open=True)
-    if args.max_new_broken is not None:
-        check_int_range("max-new-broken", args.max_new_broken, low=0)
+def stepper_options(args: argparse.Namespace, path: bool = False) -> StepperOptions:
+    """The stepper options of the common options; with `path` (a displacement-driven case, whose parser
+    has rockfrac_fx.case.add_path_arguments) also --control and --end-force."""
     step = 1.0 / args.steps
-    return StepperOptions(initial_step=step, max_step=step, min_step=step * args.min_step)
+    options = StepperOptions(initial_step=step, max_step=step, min_step=step * args.min_step)
+    if path:
+        options = replace(options, control=args.control, end_force_fraction=args.end_force)
+    return options

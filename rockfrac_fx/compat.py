@@ -82,6 +82,24 @@ def assemble_vector(b: PETSc.Vec, L: fem.Form) -> None:
     b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
 
 
+def lift(b: PETSc.Vec, a: fem.Form, bcs: list[fem.DirichletBC]) -> None:
+    """b −= A g: the lifting of the Dirichlet values g of `bcs` by the bilinear form `a` (only the cells
+    with a constrained dof are integrated); ghost contributions summed to their owners."""
+    dolfinx.fem.petsc.apply_lifting(b, [a], bcs=[bcs])
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+
+
+def cell_tags(domain: mesh.Mesh, cells: np.ndarray, value: int = 1) -> mesh.MeshTags:
+    """MeshTags marking the given local cells with `value`."""
+    cells = np.unique(np.asarray(cells, dtype=np.int32))
+    return mesh.meshtags(domain, domain.topology.dim, cells, np.full(len(cells), value, dtype=np.int32))
+
+
+def restrict_to_cells(form: ufl.Form, tags: mesh.MeshTags, value: int = 1) -> ufl.Form:
+    """The cell integrals of `form` over the cells tagged `value` only (the same integrands)."""
+    return ufl.Form([itg.reconstruct(subdomain_id=value, subdomain_data=tags) for itg in form.integrals()])
+
+
 def zero_dirichlet_rows(b: PETSc.Vec, bcs: list[fem.DirichletBC]) -> None:
     """Set the Dirichlet entries of b to zero."""
     dolfinx.fem.petsc.set_bc(b, bcs, None, 0.0)

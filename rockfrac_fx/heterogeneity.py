@@ -2,7 +2,7 @@
 
     f(m) = (a/m0) (m/m0)^(a−1) exp[−(m/m0)^a],   mean m0 Γ(1 + 1/a),   variance m0² [Γ(1+2/a) − Γ(1+1/a)²]
 
-A field is given by its mean (m0 = mean/Γ(1+1/a), DESIGN.md §4), shape a and seed. The whole global
+A field is given by its mean (m0 = mean/Γ(1+1/a), docs/design.md §5), shape a and seed. The whole global
 array of samples is drawn from numpy's Generator(PCG64(seed)) on every rank and each cell takes the
 sample of its ORIGINAL (input) cell index, so the field does not depend on the partition. Fields drawn
 with the same seed are perfectly rank-correlated (the same uniform stream): give stiffness and strength

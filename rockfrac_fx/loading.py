@@ -110,32 +110,54 @@ class BoundaryConditions:
                 raise ParameterError(f"component = {d.component!r}: must be 0, 1 or 2")
         self.space = space
         self.driven = driven
+        self.fraction = 0.0
         zero = fem.Constant(space.mesh, PETSc.ScalarType(0.0))
         self.bcs: list[fem.DirichletBC] = []
         for f in fixed:
             for c in f.components:
                 self.bcs.append(compat.dirichlet_bc(zero, f.where.dofs(space, c), space.sub(c)))
         self.values = [fem.Constant(space.mesh, PETSc.ScalarType(0.0)) for _ in driven]
-        self._indicators = []
-        for d, value in zip(driven, self.values, strict=True):
-            dofs = d.where.dofs(space, d.component)
+        self._dofs = [d.where.dofs(space, d.component) for d in driven]
+        self._indicators = [self._indicator([dofs]) for dofs in self._dofs]
+        # the driven displacements at load fraction 1: ∂u/∂λ on the Dirichlet rows (bordered solvers)
+        self.pattern_bcs = [compat.dirichlet_bc(fem.Constant(space.mesh, PETSc.ScalarType(d.total)), dofs,
+                                                space.sub(d.component))
+                            for d, dofs in zip(driven, self._dofs, strict=True)]
+        for d, value, dofs in zip(driven, self.values, self._dofs, strict=True):
             self.bcs.append(compat.dirichlet_bc(value, dofs, space.sub(d.component)))
-            self._indicators.append(self._indicator(dofs))
 
-    def _indicator(self, dofs: np.ndarray) -> fem.Function:
-        """1 on the given (unrolled) dofs, 0 elsewhere: virtual displacement for the reaction."""
+    def _indicator(self, dofs: list[np.ndarray], values: list[float] | None = None) -> fem.Function:
+        """values[i] (default 1) on the (unrolled) dofs[i], 0 elsewhere: a virtual displacement."""
         w = fem.Function(self.space)
-        w.x.array[dofs] = 1.0
+        for i, d in enumerate(dofs):
+            w.x.array[d] = 1.0 if values is None else values[i]
         w.x.scatter_forward()
         return w
 
+    def pattern(self, unit: bool = False) -> fem.Function:
+        """The prescribed displacement at load fraction 1 on the driven dofs, 0 elsewhere (unit: 1 on
+        them): ŵ, with the reaction conjugate to the load fraction R = F(u; ŵ)."""
+        return self._indicator(self._dofs, None if unit else [d.total for d in self.driven])
+
+    def driven_cells(self) -> mesh.MeshTags:
+        """Tags (value 1) of the owned cells with a driven dof: where ŵ does not vanish."""
+        dofs, bs = compat.cell_dofs(self.space)
+        marked = self.pattern(unit=True).x.array.reshape(-1, bs).any(axis=1)
+        owned = compat.owned_cells(self.space.mesh)
+        return compat.cell_tags(self.space.mesh, np.flatnonzero(marked[dofs[:owned]].any(axis=1)))
+
     def set_fraction(self, fraction: float) -> None:
+        self.fraction = fraction
         for d, value in zip(self.driven, self.values, strict=True):
             value.value = fraction * d.total
 
     def reaction_forms(self, residual: ufl.Form, test: ufl.Argument) -> list[fem.Form]:
-        """Compiled forms of the reaction on each driven place (compile once, assemble every step)."""
-        return [compat.form(ufl.replace(residual, {test: w})) for w in self._indicators]
+        """Compiled forms of the reaction on each driven place (compile once, assemble every step),
+        integrated over the cells with a driven dof only (the indicator vanishes elsewhere)."""
+        if not self.driven:
+            return []
+        near = compat.restrict_to_cells(residual, self.driven_cells())
+        return [compat.form(ufl.replace(near, {test: w})) for w in self._indicators]
 
     def reactions(self, forms: list[fem.Form]) -> list[float]:
         """Reaction force on each driven place: the residual's virtual work on its indicator field."""

@@ -25,8 +25,13 @@ from rockfrac_fx.validate import EXIT_NOT_CONVERGED, ParameterError
 
 # options that may differ between a run and its restart
 RESTART_FREE = ("out", "restart", "checkpoint_every")
-STEP_COLUMNS = ["step", "load", "fraction", "increment", "newton_iterations", "linear_iterations",
-                "cutbacks", "post_step_passes", "changes", "unstable", "note"]
+# history.csv column -> StepRecord attribute
+STEP_COLUMNS = {"step": "step", "load": "load", "lambda": "fraction", "increment": "increment",
+                "control": "control", "newton_iterations": "newton_iterations",
+                "linear_iterations": "linear_iterations", "cutbacks": "cutbacks",
+                "post_step_passes": "post_step_passes", "changes": "changes", "unstable": "unstable",
+                "dissipation_step": "dissipation_step", "dissipation_total": "dissipation_total",
+                "wall_s": "wall_s", "note": "note"}
 
 
 def log0(comm, message: str) -> None:
@@ -61,23 +66,23 @@ class Run:
         self.load_name = load_name
         self.on_step = on_step
         self.checkpoint_every = checkpoint_every
+        self.stepper = LoadStepper(scene, stepper_options, on_step=self._record, load_scale=load_scale,
+                                   log=lambda m: log0(self.comm, m))
+        self.parts = scene.stateful + [self.stepper]     # what a checkpoint carries
         resumed = self._load_checkpoint(restart) if restart is not None else None
-        self.output = RunOutput(out_dir, self.comm, fields, STEP_COLUMNS + list(observables),
+        self.output = RunOutput(out_dir, self.comm, fields, list(STEP_COLUMNS) + list(observables),
                                 resume_step=None if resumed is None else resumed["step"])
         self.cracks = CrackWriter(self.output.dir, self.comm) if scene.epm is not None else None
         self.crack_polygons = None
         self.last_crack = (scene.epm.cells.count(), scene.epm.cells.area()) if scene.epm is not None else None
         self.rows: list[dict] = []
-        self.stepper = LoadStepper(scene.solver, scene.set_load, scene.hooks, stepper_options,
-                                   on_step=self._record, load_scale=load_scale,
-                                   log=lambda m: log0(self.comm, m))
         if resumed is not None:
             self._resume(resumed)
 
     def _record(self, record: StepRecord) -> None:
         if self.on_step is not None:
             self.on_step(record)
-        row = {k: getattr(record, k) for k in STEP_COLUMNS}
+        row = {column: getattr(record, name) for column, name in STEP_COLUMNS.items()}
         row |= {name: fn() for name, fn in self.observables.items()}
         self.rows.append(row)
         self.output.write_row(row)
@@ -100,11 +105,9 @@ class Run:
                 "outputs": {"history": "history.csv"}}
 
     def save_checkpoint(self) -> None:
-        s = self.stepper
-        checkpoint.save(self.scene, self.output.dir / "checkpoint",
-                        {"step": s.step, "fraction": s.fraction, "increment": s.increment, "rows": self.rows,
-                         "cracks": self.cracks.entries if self.cracks is not None else [],
-                         "parameters": self.parameters})
+        checkpoint.save(self.parts, self.scene.space, self.output.dir / "checkpoint",
+                        {"rows": self.rows, "cracks": self.cracks.entries if self.cracks is not None else [],
+                         "parameters": self.parameters}, step=self.stepper.step)
 
     def _load_checkpoint(self, restart: str | Path) -> dict:
         """The checkpoint's state, loaded into the scene once its parameters are found to be ours."""
@@ -120,13 +123,11 @@ class Run:
             raise ParameterError(f"restart = {str(restart)!r}: its checkpoint was written with other "
                                  f"parameters ({', '.join(differ)})")
         try:
-            return checkpoint.load(self.scene, directory)
-        except (OSError, ValueError, KeyError, IndexError) as error:
+            return checkpoint.load(self.parts, self.scene.space, directory)
+        except (OSError, ValueError, KeyError, IndexError, TypeError) as error:
             raise ParameterError(f"restart = {str(restart)!r}: unreadable checkpoint ({error})") from None
 
     def _resume(self, state: dict) -> None:
-        self.stepper.fraction, self.stepper.step = state["fraction"], state["step"]
-        self.stepper.increment = state["increment"]
         self.rows = state["rows"]
         if self.cracks is not None:
             # rank 0 looks at the files and tells the others: whether entries is empty decides collectives
@@ -149,6 +150,7 @@ class Run:
         summary = {
             "scene": self.scene.name,
             "completed": report.completed,
+            "end": report.end,
             "final_fraction": report.final_fraction,
             f"final_{self.load_name}": report.final_fraction * self.load_scale,
             "steps": self.stepper.step,

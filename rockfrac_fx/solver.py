@@ -1,8 +1,10 @@
-"""A thin, explicit SNES wrapper for F(u) = 0 on a DOLFINx Function.
+"""Newton solvers for F(u) = 0 on a DOLFINx Function, and the protocol the load stepper drives.
 
-Callbacks have DOLFINx 0.10's `NonlinearProblem` shape (`F(snes, x, b)`, `J(snes, x, A, P)`), each
-problem has its own PETSc options prefix, and the Jacobian defaults to `ufl.derivative` of the residual
-(the consistent tangent). Linear solvers:
+`NewtonSolver` is a thin, explicit SNES wrapper: callbacks have DOLFINx 0.10's `NonlinearProblem`
+shape (`F(snes, x, b)`, `J(snes, x, A, P)`), each problem has its own PETSc options prefix, and the
+Jacobian defaults to `ufl.derivative` of the residual (the consistent tangent). Its assembly is public
+(`assemble_residual`, `assemble_internal_force`, `assemble_tangent`, `create_ksp`), so solvers that add
+unknowns (`rockfrac_fx.bordered`) are built on it rather than on its internals. Linear solvers:
 
 - ``"lu"``: MUMPS direct solve, robust for indefinite softening tangents and small meshes;
 - ``"cg"``: CG + GAMG with the rigid-body near-nullspace, for symmetric positive definite tangents;
@@ -13,12 +15,14 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import Protocol
 
 import ufl
 from dolfinx import fem
 from petsc4py import PETSc
 
 from rockfrac_fx import compat
+from rockfrac_fx.state import State
 from rockfrac_fx.validate import check_choice
 
 LINEAR_SOLVERS = ("lu", "cg", "gmres")
@@ -41,11 +45,15 @@ class SolverOptions:
     ksp_rtol: float = 1e-10
     line_search: str = "bt"     # PETSc SNES line search: bt, basic, l2, cp
 
+    def __post_init__(self):
+        check_choice("linear_solver", self.linear_solver, LINEAR_SOLVERS)
+        check_choice("line_search", self.line_search, LINE_SEARCHES)
+
 
 @dataclass(frozen=True)
 class SolveResult:
     converged: bool
-    at_floor: bool               # accepted: the line search stalled at the round-off floor
+    at_floor: bool               # accepted: the residual stalled at the round-off floor
     reason: int                  # PETSc SNESConvergedReason (> 0 converged)
     iterations: int
     linear_iterations: int
@@ -63,13 +71,26 @@ class SolveResult:
 
 def _reason_name(enum, value: int) -> str:
     for name in dir(enum):
-        if not name.startswith("_") and getattr(enum, name) == value:
+        if not name.startswith("_") and getattr(enum, name) == value:   # local: enum lookup by value
             return name
     return str(value)
 
 
+class Solver(Protocol):
+    """What the load stepper drives: Newton from the current state, at the load (or constraint) the
+    caller has set. Collective; on return the state holds the last iterate, converged or not."""
+
+    def solve(self, max_iterations: int | None = None, secant: bool = False) -> SolveResult:
+        """max_iterations and secant (iterate on the secant operator, full steps) apply to this solve."""
+
+
 class NewtonSolver:
-    """Newton/SNES for residual `F` (a UFL form linear in the test function) in the unknown `u`."""
+    """Newton/SNES for residual `F` (a UFL form linear in the test function) in the unknown `u`.
+
+    Stateful (`rockfrac_fx.state`): its force scale, the largest initial residual seen, sets the
+    round-off floor of the absolute tolerance, so a restarted run must get it back."""
+
+    key = "solver"
 
     def __init__(
         self,
@@ -86,8 +107,6 @@ class NewtonSolver:
         self.u = u
         self.bcs = bcs
         self.options = options or SolverOptions()
-        check_choice("linear_solver", self.options.linear_solver, LINEAR_SOLVERS)
-        check_choice("line_search", self.options.line_search, LINE_SEARCHES)
         if J is None:
             J = ufl.derivative(F, u, ufl.TrialFunction(u.function_space))
         self.L = compat.form(F)
@@ -101,14 +120,11 @@ class NewtonSolver:
         self.force_scale = 0.0
         if self.options.linear_solver != "lu":
             self.A.setNearNullSpace(compat.rigid_body_modes(u.function_space))
+        self._set_options()
         self.snes = self._create_snes()
 
-    def _create_snes(self) -> PETSc.SNES:
+    def _set_options(self) -> None:
         o = self.options
-        comm = self.u.function_space.mesh.comm
-        snes = PETSc.SNES().create(comm)
-        snes.setOptionsPrefix(self.prefix)
-        opts = PETSc.Options()
         settings = {
             "snes_type": "newtonls",
             "snes_linesearch_type": o.line_search,
@@ -129,8 +145,13 @@ class NewtonSolver:
             }
             if o.linear_solver == "gmres":
                 settings |= {"ksp_gmres_restart": 200}
+        opts = PETSc.Options()
         for key, value in settings.items():
             opts.setValue(self.prefix + key, value)
+
+    def _create_snes(self) -> PETSc.SNES:
+        snes = PETSc.SNES().create(self.comm)
+        snes.setOptionsPrefix(self.prefix)
         snes.setMonitor(self._monitor)
         snes.setFunction(self._residual, self.b)
         snes.setJacobian(self._jacobian, self.A, self.A)
@@ -138,20 +159,62 @@ class NewtonSolver:
         snes.getKSP().setFromOptions()
         return snes
 
+    @property
+    def comm(self):
+        return self.u.function_space.mesh.comm
+
+    # public assembly: what bordered solvers build on -----------------------------------------------
+    def assemble_residual(self, b: PETSc.Vec, x: PETSc.Vec | None = None) -> None:
+        """The Newton residual at `x` (default: u's vector, which must then be current) into b, with the
+        Dirichlet rows x − g."""
+        compat.assemble_residual(b, self.L, self.a, self.bcs, compat.petsc_vec(self.u) if x is None else x)
+
+    def assemble_internal_force(self, f: PETSc.Vec) -> None:
+        """F(u; φ_i) for every dof i, Dirichlet rows included (the reactions there): no conditions."""
+        with f.localForm() as local:
+            local.set(0.0)
+        compat.assemble_vector(f, self.L)
+
+    def assemble_tangent(self, A: PETSc.Mat, secant: bool = False) -> None:
+        """The tangent at the current u (or the secant operator) into A, Dirichlet rows and columns
+        the identity."""
+        compat.assemble_matrix(A, self.tangent_form(secant), self.bcs)
+
+    def tangent_form(self, secant: bool = False) -> fem.Form:
+        return self.a_secant if secant and self.has_secant else self.a
+
+    def create_ksp(self) -> PETSc.KSP:
+        """A linear solver configured like the one inside SNES (same options prefix)."""
+        ksp = PETSc.KSP().create(self.comm)
+        ksp.setOptionsPrefix(self.prefix)
+        ksp.setFromOptions()
+        return ksp
+
+    def observe_force(self, norm: float) -> None:
+        """Raise the force scale (the round-off floor of the absolute tolerance) to `norm`."""
+        if norm > self.force_scale:
+            self.force_scale = norm
+            self.snes.setTolerances(atol=self.atol)
+
+    def state(self) -> State:
+        return State(values={"force_scale": float(self.force_scale)})
+
+    def restore_state(self, state: State) -> None:
+        self.force_scale = float(state.values["force_scale"])
+        self.snes.setTolerances(atol=self.atol)
+
+    @property
+    def atol(self) -> float:
+        """The absolute residual tolerance: the option, never below the round-off floor of the force
+        scale."""
+        return max(self.options.atol, self.options.atol_scale * self.force_scale)
+
+    # SNES callbacks --------------------------------------------------------------------------------
     def _monitor(self, snes: PETSc.SNES, iteration: int, norm: float) -> None:
         """Keep the absolute tolerance at the round-off floor of the problem's force scale: a re-solve
         after a small change starts from a tiny residual that rtol alone could never reduce."""
-        if iteration == 0 and norm > self.force_scale:
-            self.force_scale = norm
-            snes.setTolerances(atol=self._atol())
-
-    def set_force_scale(self, value: float) -> None:
-        """Restore the force scale of an earlier run (a restart): the absolute tolerance follows it."""
-        self.force_scale = value
-        self.snes.setTolerances(atol=self._atol())
-
-    def _atol(self) -> float:
-        return max(self.options.atol, self.options.atol_scale * self.force_scale)
+        if iteration == 0:
+            self.observe_force(norm)
 
     def _residual(self, snes: PETSc.SNES, x: PETSc.Vec, b: PETSc.Vec) -> None:
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
@@ -160,7 +223,7 @@ class NewtonSolver:
         compat.assemble_residual(b, self.L, self.a, self.bcs, x)
 
     def _jacobian(self, snes: PETSc.SNES, x: PETSc.Vec, A: PETSc.Mat, P: PETSc.Mat) -> None:
-        compat.assemble_matrix(A, self.a_secant if self._use_secant else self.a, self.bcs)
+        self.assemble_tangent(A, self._use_secant)
 
     def _set_line_search(self, kind: str) -> None:
         PETSc.Options().setValue(self.prefix + "snes_linesearch_type", kind)
@@ -181,13 +244,13 @@ class NewtonSolver:
         if self._use_secant:
             self._set_line_search("basic")
         # after any setFromOptions: this solve's iteration limit and the round-off-floor atol
-        self.snes.setTolerances(max_it=max_iterations or self.options.max_iterations, atol=self._atol())
+        self.snes.setTolerances(max_it=max_iterations or self.options.max_iterations, atol=self.atol)
         try:
             self.snes.solve(None, self.x)
         finally:
             if self._use_secant:
                 self._set_line_search(self.options.line_search)
-                self.snes.setTolerances(max_it=self.options.max_iterations, atol=self._atol())
+                self.snes.setTolerances(max_it=self.options.max_iterations, atol=self.atol)
             self._use_secant = False
         self.x.copy(compat.petsc_vec(self.u))
         self.u.x.scatter_forward()
@@ -210,8 +273,7 @@ class NewtonSolver:
 
     def residual_norm(self) -> float:
         """‖F(u)‖ at the current `u` (Dirichlet rows included)."""
-        x = compat.petsc_vec(self.u)
-        self._residual(self.snes, x, self.b)
+        self.assemble_residual(self.b)
         return float(self.b.norm())
 
     def destroy(self) -> None:

@@ -1,4 +1,4 @@
-"""Centrally symmetric quadrature rules on the unit sphere S² (VMIB bond directions, DESIGN.md §3).
+"""Centrally symmetric quadrature rules on the unit sphere S² (VMIB bond directions, docs/design.md §4).
 
 The VMIB integrand is even in the bond direction ξ, so every rule here is centrally symmetric and is
 stored as ONE direction of each ± pair with its weight doubled: for every even function g,
@@ -287,7 +287,7 @@ del _name, _n, _deg, _orbits
 
 _NOT_SHIPPED = {
     "lebedev-74": "it has a negative weight (a3 orbit), unusable for VMIB bond integration",
-    "bazant-oh-61": "its widely copied weights integrate only to degree 5 (DESIGN.md section 3)",
+    "bazant-oh-61": "its widely copied weights integrate only to degree 5 (docs/design.md §4)",
 }
 
 _PRODUCT_RE = re.compile(r"product-(\d+)x(\d+)")

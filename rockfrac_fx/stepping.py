@@ -1,10 +1,30 @@
-"""Load stepping with cut-back and regrowth, and the post-step loop of the element partition method.
+"""Load stepping: displacement (load-fraction) control with cut-back, dissipation control past the peak,
+and the post-step loop of the element partition method.
 
-One step: set the load, Newton-solve, ask the scene whether the converged state is acceptable (for
-instance, not too many bonds broken at once), commit the irreversible history, let the post-step
-routine change the discretisation (cut cells) and re-solve at the same load until nothing changes.
-A rejected or diverged step is restored and retried with a smaller increment; below `min_step` the run
-stops with a report and keeps the last converged state.
+A step, in named phases:
+
+1. **advance** — set the step's target and solve: under load control the load fraction λ₀ + Δλ
+   (the `Problem`'s `solver`), under dissipation control the energy Δτ dissipated in the step, with λ
+   an unknown (the `Problem`'s `path`, rockfrac_fx.path); then ask the hooks whether the state is
+   acceptable (e.g. not too many bonds broken at once);
+2. **settle** — commit the history, let the post-step routine change the discretisation (cut cells)
+   and re-solve under the same control until nothing changes;
+3. **recover** (load control at the minimum step only) — break the critical cells explicitly, or jump
+   ahead with secant iterations: the last resort of load control at a snap-back, flagged `unstable`.
+
+Every step starts from a snapshot of the problem's state (`rockfrac_fx.state`); a step that fails in
+any phase is rolled back whole — displacement, history, cut cells, the load — and retried with a
+smaller increment (Δλ or Δτ). Below the smallest increment the run stops with a report and keeps the
+last converged state.
+
+Dissipation control (`StepperOptions.control = "dissipation"`) starts in load control, switches to
+dissipation control when a step dissipates `switch_fraction` of its work or, once dissipation has
+begun, a load step fails; back when λ grows while a step dissipates under `reload_fraction` of its
+work, or the state is elastic (elastic reloading dissipates nothing, so dissipation control cannot run
+there); and falls back to the recovery of phase 3 only where both controls fail at their smallest
+steps (docs/design.md §8). Δτ adapts to the
+Newton iterations: Δτ ← Δτ · 0.5^((n − n_opt)/4). The run ends when λ reaches 1 or the reaction has
+fallen below `end_force_fraction` of its peak (full separation).
 """
 
 from __future__ import annotations
@@ -17,7 +37,12 @@ from typing import Protocol
 
 from dolfinx import fem
 
-from rockfrac_fx.solver import NewtonSolver, SolveResult
+from rockfrac_fx.solver import Solver, SolveResult
+from rockfrac_fx.state import State, Stateful, rollback, snapshot
+from rockfrac_fx.validate import check_choice, check_finite_range, check_int_range
+
+CONTROLS = ("displacement", "dissipation")
+LOAD, DISSIPATION = "load", "dissipation"      # the mode of one step (history.csv's `control`)
 
 
 class StepHooks(Protocol):
@@ -32,12 +57,25 @@ class StepHooks(Protocol):
     def post_step(self) -> int:
         """Change the discretisation after a committed step (cut cells); number of changes (0 = none)."""
 
-    def restore(self) -> None:
-        """Undo trial changes of the state back to the last committed step."""
-
     def force(self) -> int:
         """No equilibrium near the last state: break the critical cells of the current state (the
         last converged one: deterministic and rank-independent) explicitly; number broken (0: none)."""
+
+
+class NoHooks:
+    """Hooks that do nothing; a base for parts that need only some of them."""
+
+    def accept(self) -> tuple[bool, str]:
+        return True, ""
+
+    def commit(self) -> None:
+        pass
+
+    def post_step(self) -> int:
+        return 0
+
+    def force(self) -> int:
+        return 0
 
 
 def within_limit(count: Callable[[], int], limit: int | None, what: str, name: str) -> tuple[bool, str]:
@@ -50,55 +88,109 @@ def within_limit(count: Callable[[], int], limit: int | None, what: str, name: s
     return True, ""
 
 
-class NoHooks:
-    """Hooks of a scene without history or cutting (linear elasticity)."""
+class PathControl(Protocol):
+    """Dissipation control of a problem (rockfrac_fx.path.DissipationControl)."""
 
-    def accept(self) -> tuple[bool, str]:
-        return True, ""
+    solver: Solver
+    implicit: bool        # the law's history follows the strain inside a solve (VMIB); False: it is
+    #                       updated between solves (the staggered damage law), so a solve at fixed
+    #                       history dissipates nothing and a step advances under load control
 
-    def commit(self) -> None:
-        pass
+    def work(self) -> tuple[float, float]:
+        """The work-conjugate pair (a, b) [force-like, displacement-like] at the current state."""
 
-    def post_step(self) -> int:
-        return 0
+    def energy(self) -> float:
+        """The stored (recoverable) energy at the current state [J]."""
 
-    def restore(self) -> None:
-        pass
+    def begin(self, amount: float, start: tuple[float, float]) -> None:
+        """Prescribe the dissipation `amount` [J] from the state whose work pair is `start`."""
 
-    def force(self) -> int:
-        return 0
+    def law_dissipation(self) -> float:
+        """The dissipation the law's history changes in the current trial state [J] (0: not known)."""
+
+
+class Problem(Protocol):
+    """What the load stepper drives (a rockfrac_fx.scene.Scene)."""
+
+    u: fem.Function                     # the displacement
+    solver: Solver                      # Newton at a prescribed load fraction
+    hooks: StepHooks
+    path: PathControl | None            # dissipation control, where displacements are driven
+    stateful: list[Stateful]            # what a step rollback restores
+
+    def set_load(self, fraction: float) -> None: ...
+
+    def load_fraction(self) -> float: ...
+
+    def work(self) -> tuple[float, float] | None:
+        """The work-conjugate pair (a, b) of the load at the current state, or None."""
+
+
+def dissipated(start: tuple[float, float], end: tuple[float, float]) -> float:
+    """½ (a₀ b − b₀ a): the energy a secant-unloading solid dissipates between two equilibrium states of
+    work pairs (a₀, b₀) and (a, b) (stored energy ½ a b, trapezoidal work ½ (a₀ + a)(b − b₀))."""
+    (a0, b0), (a, b) = start, end
+    return 0.5 * (a0 * b - b0 * a)
 
 
 @dataclass(frozen=True)
 class StepperOptions:
-    """Load-increment control. Steps are fractions of the total load (0 < step <= 1)."""
+    """Increment control. Load steps are fractions of the total load (0 < step <= 1)."""
 
     initial_step: float = 0.1
     min_step: float = 1e-4
     max_step: float = 0.1
     cutback: float = 0.5             # factor applied to the step after a failure
-    growth: float = 1.5              # factor applied after an easy step
-    easy_iterations: int = 4         # Newton iterations at or below which a step counts as easy
+    growth: float = 1.5              # factor applied after an easy load step
+    easy_iterations: int = 4         # Newton iterations at or below which a load step counts as easy
     max_post_step_passes: int = 10   # bound on re-solves at one load after cutting cells
     accept_at_min_step: bool = True  # at min_step, accept a state `accept` rejects (flagged unstable)
     max_forced_breaks: int = 20      # at min_step, passes of explicit breaking of critical cells
     jump_iterations: int = 100       # at min_step, a diverged solve is retried one max_step ahead with
     #                                  this many Newton iterations; the state it reaches is accepted,
     #                                  flagged unstable (snap-back); 0 disables
+    control: str = "displacement"    # "dissipation": switch to dissipation control past the peak
+    switch_fraction: float = 0.01    # ... when a step dissipates this share of its work
+    reload_fraction: float = 0.001   # back to load control when λ grows and a step dissipates this share
+    optimal_iterations: int = 5      # Newton iterations Δτ adapts to
+    adapt: bool = True               # False: Δτ changes only by cut-backs (steps that depend on no
+    #                                  iteration count: the same on any number of ranks)
+    min_dissipation: float = 1 / 4096  # smallest Δτ, as a fraction of the first one
+    max_dissipation_ratio: float = 4.0   # reject a step whose law dissipates more than this × Δτ
+    end_force_fraction: float = 0.0  # end (separated) once |reaction| < this × its peak (0: never)
+
+    def __post_init__(self):
+        check_finite_range("max_step", self.max_step, low=0.0, high=1.0, low_open=True)
+        check_finite_range("min_step", self.min_step, low=0.0, high=self.max_step, low_open=True)
+        check_finite_range("initial_step", self.initial_step, low=0.0, high=1.0, low_open=True)
+        check_finite_range("cutback", self.cutback, low=0.0, high=1.0, low_open=True, high_open=True)
+        check_finite_range("growth", self.growth, low=1.0, high=10.0)
+        check_int_range("max_post_step_passes", self.max_post_step_passes, low=0)
+        check_choice("control", self.control, CONTROLS)
+        check_finite_range("switch_fraction", self.switch_fraction, low=0.0, high=1.0, low_open=True)
+        check_finite_range("reload_fraction", self.reload_fraction, low=0.0, high=0.5)
+        check_int_range("optimal_iterations", self.optimal_iterations, low=1)
+        check_finite_range("min_dissipation", self.min_dissipation, low=0.0, high=1.0, low_open=True)
+        check_finite_range("max_dissipation_ratio", self.max_dissipation_ratio, low=1.0)
+        check_finite_range("end_force_fraction", self.end_force_fraction, low=0.0, high=1.0, high_open=True)
 
 
 @dataclass
 class StepRecord:
     step: int
     load: float                  # the applied load value at the end of the step
-    fraction: float              # load / total load
-    increment: float             # fraction increment of this step
+    fraction: float              # λ: load / total load (volume control: the injected volume fraction)
+    increment: float             # Δλ of this step (negative where the load falls past a snap-back)
     newton_iterations: int
     linear_iterations: int
     cutbacks: int
     post_step_passes: int
     changes: int                 # cells changed by the post-step routine
-    unstable: bool               # accepted at the minimum step although `accept` rejected it
+    unstable: bool               # load control at the minimum step broke or jumped its way through
+    control: str = LOAD          # "load" or "dissipation": how the step was controlled
+    dissipation_step: float = math.nan   # energy dissipated in the step [J] (nan: no work pair)
+    dissipation_total: float = math.nan  # ... since the start
+    wall_s: float = 0.0          # the step's wall time [s]
     note: str = ""
 
 
@@ -108,6 +200,7 @@ class StepperReport:
     final_fraction: float
     records: list[StepRecord] = field(default_factory=list)
     failure: str = ""
+    end: str = ""                # "load": λ reached 1; "separated": the reaction fell (end_force_fraction)
     last_result: SolveResult | None = None
 
     @property
@@ -115,168 +208,367 @@ class StepperReport:
         return [r.step for r in self.records if r.unstable]
 
 
+@dataclass
+class _Outcome:
+    """What a phase returns: converged or not, why not, and its counts."""
+
+    ok: bool
+    why: str = ""
+    result: SolveResult | None = None
+    iterations: int = 0
+    linear: int = 0
+    passes: int = 0
+    changes: int = 0
+    dissipation: float = 0.0     # of the phase, where the problem has a work pair [J]
+    notes: list[str] = field(default_factory=list)
+
+    def then(self, later: _Outcome) -> _Outcome:
+        """This phase followed by `later`: the later verdict, the counts summed."""
+        return _Outcome(later.ok, later.why, later.result or self.result, self.iterations + later.iterations,
+                        self.linear + later.linear, self.passes + later.passes, self.changes + later.changes,
+                        self.dissipation + later.dissipation, self.notes + later.notes)
+
+
+@dataclass
+class _Step:
+    """A converged step: its outcome, cutbacks, whether load control forced its way, the control."""
+
+    out: _Outcome
+    cutbacks: int
+    unstable: bool
+    mode: str
+
+
 class LoadStepper:
-    """Drive `set_load(fraction)` from the current fraction to 1 with adaptive increments."""
+    """Drive a `Problem` from its current load to the full load (or to separation). Stateful: the load
+    fraction, the step count, the next increments, the control mode and the dissipation so far go into
+    checkpoints."""
+
+    key = "stepper"
 
     def __init__(
         self,
-        solver: NewtonSolver,
-        set_load: Callable[[float], None],
-        hooks: StepHooks | None = None,
+        problem: Problem,
         options: StepperOptions | None = None,
         on_step: Callable[[StepRecord], None] | None = None,
         load_scale: float = 1.0,
         log: Callable[[str], None] | None = None,
     ):
-        self.solver = solver
-        self.set_load = set_load
-        self.hooks = hooks or NoHooks()
+        self.problem = problem
         self.options = options or StepperOptions()
+        if self.options.control == "dissipation" and problem.path is None:
+            raise ValueError("control = 'dissipation' needs a problem with driven displacements")
         self.on_step = on_step
         self.load_scale = load_scale
         self.log = log or (lambda msg: None)
-        self.fraction = 0.0
+        self.fraction = problem.load_fraction()
         self.step = 0
-        self.increment: float | None = None   # next increment (None: initial_step); set to resume a run
-        self._saved = solver.u.x.array.copy()
+        self.increment = min(self.options.initial_step, self.options.max_step)   # next Δλ
+        self.mode = LOAD
+        self.amount: float | None = None      # next Δτ [J] (dissipation control)
+        self.first_amount: float | None = None
+        self.dissipated = 0.0                 # total [J]
+        self.last_dissipation = 0.0           # of the last step [J]
+        self.peak_force = 0.0                 # largest |a| of the work pair so far
+        self.last_result: SolveResult | None = None
 
-    def _save(self) -> None:
-        self._saved[:] = self.solver.u.x.array
+    # Stateful -----------------------------------------------------------------------------------
+    def state(self) -> State:
+        return State(values={"fraction": self.fraction, "step": self.step, "increment": self.increment,
+                             "mode": self.mode, "amount": self.amount, "first_amount": self.first_amount,
+                             "dissipated": self.dissipated, "last_dissipation": self.last_dissipation,
+                             "peak_force": self.peak_force})
 
-    def _restore(self, u: fem.Function) -> None:
-        u.x.array[:] = self._saved
-        self.hooks.restore()
+    def restore_state(self, state: State) -> None:
+        v = state.values
+        self.fraction, self.step, self.increment = float(v["fraction"]), int(v["step"]), float(v["increment"])
+        self.mode, self.amount, self.first_amount = v["mode"], v["amount"], v["first_amount"]
+        self.dissipated, self.peak_force = float(v["dissipated"]), float(v["peak_force"])
+        self.last_dissipation = float(v["last_dissipation"])
 
-    def _solve(self, max_iterations: int | None = None,
-               secant: bool = False) -> tuple[SolveResult, bool, str]:
-        result = self.solver.solve(max_iterations, secant)
-        if not result.converged:
-            return result, False, f"Newton {result.reason_name} (KSP {result.ksp_reason_name})"
-        ok, why = self.hooks.accept()
-        return result, ok, why
+    # phases ---------------------------------------------------------------------------------------
+    def _solve(self, solver: Solver, max_iterations: int | None = None, secant: bool = False) -> _Outcome:
+        result = self.last_result = solver.solve(max_iterations, secant)
+        why = "" if result.converged else f"Newton {result.reason_name} (KSP {result.ksp_reason_name})"
+        return _Outcome(result.converged, why, result, result.iterations, result.linear_iterations)
 
-    def _recover(self, u: fem.Function, target: float) -> tuple[SolveResult, float, str] | None:
-        """Unstable growth at the minimum step: no equilibrium near the last one at `target`.
+    def _advance(self, dissipation_controlled: bool, size: float, start) -> _Outcome:
+        """Phase 1: solve the step of `size` (Δτ under dissipation control, else Δλ) from the committed
+        state, whose work pair is `start`; accept it."""
+        p, o = self.problem, self.options
+        if dissipation_controlled:
+            p.path.begin(size, start)
+            out = self._solve(p.path.solver)
+            if out.ok:
+                lam = p.load_fraction()
+                law = p.path.law_dissipation()
+                if not lam > 0.0:
+                    out.ok, out.why = False, f"the load fraction fell to {lam:.4g}"
+                elif law > o.max_dissipation_ratio * size:
+                    out.ok, out.why = False, (f"the law dissipated {law:.4g} J for Δτ = {size:.4g} J: Newton "
+                                              "found a far state on the path (e.g. full separation)")
+        else:
+            p.set_load(self.fraction + size)
+            out = self._solve(p.solver)
+        if out.ok:
+            out.ok, out.why = p.hooks.accept()
+        return out
+
+    def _settle(self, mode: str, pair) -> _Outcome:
+        """Phase 2: commit, then cut and re-solve under the same control until nothing changes.
+
+        Under dissipation control a change (a cut, a damage jump) releases at once the energy the
+        changed cells stored; the re-solve prescribes that release as the dissipation from the state
+        before the change, so the load stays where the changed solid can carry it (re-solving at a
+        fixed load diverges past a snap-back; prescribing nothing would unload it)."""
+        p, o = self.problem, self.options
+        out = _Outcome(True)
+        by_dissipation = mode == DISSIPATION
+        while True:
+            stored = p.path.energy() if by_dissipation else 0.0
+            p.hooks.commit()
+            if out.passes == o.max_post_step_passes:
+                out.notes.append(f"post-step loop reached its bound of {out.passes} passes: the state may "
+                                 "still change at this load")
+                return out
+            n = p.hooks.post_step()
+            if n == 0:
+                return out
+            out.passes += 1
+            out.changes += n
+            if by_dissipation:
+                p.path.begin(max(stored - p.path.energy(), 0.0), pair)
+            solved = self._solve(p.path.solver if by_dissipation else p.solver)
+            out.iterations += solved.iterations
+            out.linear += solved.linear
+            out.result = solved.result
+            if not solved.ok:
+                out.ok, out.why = False, f"the re-solve after cutting {n} cells: {solved.why}"
+                return out
+            if pair is not None:
+                new = p.work()
+                out.dissipation += dissipated(pair, new)
+                pair = new
+
+    def _recover(self, target: float, saved) -> tuple[_Outcome, float] | None:
+        """Phase 3, load control at the minimum step with no equilibrium near the last one at `target`.
 
         First let the law break its critical cells explicitly (chosen in the current state: the last
         converged one, or the state after the previous pass) and re-solve at the same load, up to
         `max_forced_breaks` times; then jump one `max_step` ahead with secant iterations. Returns
-        (result, load fraction, note) or None."""
-        o = self.options
+        (outcome, load fraction reached) or None (the problem rolled back)."""
+        p, o = self.problem, self.options
         broken = 0
+        committed = p.u.x.array.copy()
         for attempt in range(o.max_forced_breaks):
-            n = self.hooks.force()
-            self._restore(u)
+            n = p.hooks.force()
+            p.u.x.array[:] = committed
             if n == 0:
                 break
             broken += n
-            self.set_load(target)
-            result = self.solver.solve()
-            if result.converged:
-                return result, target, f"broke {broken} critical cells explicitly ({attempt + 1} passes)"
-        self._restore(u)
+            p.set_load(target)
+            out = self._solve(p.solver)
+            if out.ok:
+                out.notes.append(f"broke {broken} critical cells explicitly ({attempt + 1} passes)")
+                return out, target
+        rollback(p.stateful, saved)
         if o.jump_iterations > 0:
-            jump_target = min(self.fraction + o.max_step, 1.0)
-            self.set_load(jump_target)
-            result = self.solver.solve(o.jump_iterations, secant=True)
-            if result.converged:
-                return result, jump_target, (f"jumped to load fraction {jump_target:.6g} "
-                                             f"({result.iterations} secant iterations)")
-            self._restore(u)
+            jump = min(self.fraction + o.max_step, 1.0)
+            p.set_load(jump)
+            out = self._solve(p.solver, o.jump_iterations, secant=True)
+            if out.ok:
+                out.notes.append(f"jumped to load fraction {jump:.6g} ({out.iterations} secant iterations)")
+                return out, jump
+            rollback(p.stateful, saved)
         return None
 
-    def run(self, max_steps: int | None = None) -> StepperReport:
-        """Step until the load fraction reaches 1 (or `max_steps`); never raises on divergence."""
+    # the step -------------------------------------------------------------------------------------
+    def _size(self) -> tuple[bool, float, bool]:
+        """(whether the advance is dissipation-controlled, its size: Δτ or Δλ, whether it is the smallest
+        allowed)."""
         o = self.options
-        u = self.solver.u
+        if self.mode == DISSIPATION and self.problem.path.implicit:
+            return True, self.amount, self.amount <= o.min_dissipation * self.first_amount * (1 + 1e-12)
+        size = min(self.increment, 1.0 - self.fraction)
+        return False, size, size <= o.min_step * (1 + 1e-12)
+
+    def _step(self, start) -> _Step | str:
+        """One converged step from the committed state (work pair `start`), or the failure message
+        (the problem rolled back to the committed state)."""
+        p, o = self.problem, self.options
+        saved = snapshot(p.stateful)
+        cutbacks, switched = 0, set()
+        while True:
+            mode = self.mode
+            by_dissipation, size, at_min = self._size()
+            out = self._advance(by_dissipation, size, start)
+            unstable = False
+            if (not out.ok and mode == LOAD and at_min and o.accept_at_min_step and out.result is not None
+                    and out.result.converged):
+                unstable = True                       # accepted although `accept` rejected it
+                out.notes.append(f"unstable: {out.why} even at the minimum step")
+                self.log(f"step {self.step + 1}: {out.notes[-1]}")
+                out.ok = True
+            if out.ok and by_dissipation and p.load_fraction() > 1.0:
+                # the full load lies inside this step: finish it under load control
+                rollback(p.stateful, saved)
+                self.mode, self.increment = LOAD, 1.0 - self.fraction
+                continue
+            if out.ok:
+                pair = p.work() if start is not None else None
+                if pair is not None:
+                    out.dissipation = dissipated(start, pair)
+                out = out.then(self._settle(mode, pair))
+                if out.ok:
+                    return _Step(out, cutbacks, unstable, mode)
+            rollback(p.stateful, saved)
+            if by_dissipation and p.path.solver.undetermined:
+                # an elastic state (e.g. unloaded by a cut): it must reload before it dissipates again
+                self.mode = LOAD
+                self.log(f"step {self.step + 1}: load control (the state is elastic: no dissipation to "
+                         "prescribe)")
+                continue
+            if o.control == "dissipation" and mode not in switched and self._switch(mode, at_min, out.why):
+                switched.add(mode)
+                continue
+            if mode == LOAD and at_min:
+                return self._recover_or_fail(size, out.why, saved, cutbacks, start)
+            if at_min:
+                where = (f"load fraction {self.fraction:.6g} with the smallest Δτ {size:.3g} J"
+                         if by_dissipation else
+                         f"load fraction {self.fraction + size:.6g} with the minimum step {size:.3g}")
+                return f"step {self.step + 1}: no convergence at {where}: {out.why}"
+            cutbacks += 1
+            if by_dissipation:
+                self.amount = max(size * o.cutback, o.min_dissipation * self.first_amount)
+                self.log(f"step {self.step + 1}: cut back ({out.why}); Δτ {size:.3g} -> {self.amount:.3g} J")
+            else:
+                self.increment = max(size * o.cutback, o.min_step)
+                self.log(f"step {self.step + 1}: cut back ({out.why}); Δλ {size:.3g} -> {self.increment:.3g}")
+
+    def _recover_or_fail(self, size: float, why: str, saved, cutbacks: int, start) -> _Step | str:
+        """Load control at its minimum step failed: the recovery of phase 3, or the failure message."""
+        recovered = self._recover(self.fraction + size, saved)
+        if recovered is not None:
+            rec, _ = recovered
+            pair = self.problem.work() if start is not None else None
+            if pair is not None:
+                rec.dissipation = dissipated(start, pair)
+            out = rec.then(self._settle(LOAD, pair))
+            if out.ok:
+                out.notes = [f"unstable: {why} at the minimum step; " + "; ".join(rec.notes)] + out.notes[1:]
+                self.log(f"step {self.step + 1}: {out.notes[0]}")
+                return _Step(out, cutbacks, True, LOAD)
+            rollback(self.problem.stateful, saved)
+        return (f"step {self.step + 1}: no convergence at load fraction {self.fraction + size:.6g} with the "
+                f"minimum step {size:.3g}: {why}; breaking the critical cells and the jump ahead did not "
+                "converge either")
+
+    def _switch(self, mode: str, at_min: bool, why: str) -> bool:
+        """Dissipation control: change the mode after a failed attempt (at most once each way a step)."""
+        if mode == LOAD and self.last_dissipation > 0.0:
+            self._to_dissipation(self.amount or self.last_dissipation, f"a load step failed: {why}")
+            return True
+        if mode == DISSIPATION and at_min:
+            self.mode = LOAD
+            self.log(f"step {self.step + 1}: dissipation control failed at its smallest Δτ ({why}); "
+                     "back to load control")
+            return True
+        return False
+
+    def _to_dissipation(self, amount: float, why: str) -> None:
+        self.mode = DISSIPATION
+        self.amount = amount
+        if self.first_amount is None:
+            self.first_amount = amount
+        self.log(f"step {self.step + 1}: dissipation control ({why}); Δτ = {amount:.4g} J")
+
+    def _adapt(self, step: _Step, increment: float, work: float) -> None:
+        """After a converged step: the next increment and mode. The mode switches on the share of the
+        step's work it dissipated, ΔD/ΔW = ½ (1 − tangent/secant stiffness) for a secant-unloading
+        structure: to dissipation control at `switch_fraction`, back at `reload_fraction` (and λ
+        growing): a hysteresis, so that the modes do not alternate."""
+        o, out = self.options, step.out
+        dissipation = out.dissipation
+        share = dissipation / work if work > 0 else math.inf
+        if step.mode == LOAD or not self.problem.path.implicit:
+            if out.result is not None and out.result.iterations <= o.easy_iterations and step.cutbacks == 0:
+                self.increment = min(max(increment, o.min_step) * o.growth, o.max_step)
+            else:
+                self.increment = min(max(increment, o.min_step), o.max_step)
+        if step.mode == LOAD:
+            if o.control == "dissipation" and dissipation > 0 and share >= o.switch_fraction:
+                self._to_dissipation(dissipation, f"the step dissipated {dissipation:.4g} J, {share:.2g} of "
+                                                  "its work")
+            return
+        factor = min(0.5 ** ((out.iterations - o.optimal_iterations) / 4), 2.0) if o.adapt else 1.0
+        if abs(increment) > o.max_step:     # no larger load steps than load control would take
+            factor = min(factor, o.max_step / abs(increment))
+        self.amount = max(self.amount * factor, o.min_dissipation * self.first_amount)
+        if increment > 0.0 and share <= o.reload_fraction:
+            self.mode = LOAD
+            self.log(f"step {self.step}: back to load control (λ grows and the step dissipated {share:.2g} "
+                     "of its work: elastic reloading)")
+
+    def run(self, max_steps: int | None = None) -> StepperReport:
+        """Step until the load fraction reaches 1, the reaction falls below `end_force_fraction` of its
+        peak, or `max_steps`; never raises on divergence."""
+        o, p = self.options, self.problem
         report = StepperReport(completed=False, final_fraction=self.fraction)
-        dt = min(o.initial_step, o.max_step) if self.increment is None else self.increment
         t_start = time.perf_counter()
         f_start = self.fraction
+        pair = p.work()
         while self.fraction < 1.0 - 1e-12:
             if max_steps is not None and len(report.records) >= max_steps:
                 break
-            dt = min(dt, 1.0 - self.fraction)
-            self._save()
-            cutbacks, unstable, note = 0, False, ""
-            while True:
-                target = self.fraction + dt
-                self.set_load(target)
-                result, ok, why = self._solve()
-                report.last_result = result
-                at_min = dt <= o.min_step * (1 + 1e-12)
-                if ok:
-                    break
-                if result.converged and at_min and o.accept_at_min_step:
-                    unstable, note = True, f"unstable: {why} even at the minimum step"
-                    self.log(f"step {self.step + 1}: {note}")
-                    break
-                self._restore(u)
-                if at_min and not result.converged:
-                    recovered = self._recover(u, target)
-                    if recovered is not None:
-                        result, target, note = recovered
-                        unstable, dt = True, target - self.fraction
-                        self.log(f"step {self.step + 1}: unstable: {why} at the minimum step; {note}")
-                        break
-                    why += "; breaking the critical cells and the jump ahead did not converge either"
-                if at_min:
-                    self.set_load(self.fraction)
-                    report.failure = (f"step {self.step + 1}: no convergence at load fraction {target:.6g} "
-                                      f"with the minimum step {dt:.3g}: {why}")
-                    report.final_fraction = self.fraction
-                    return report
-                cutbacks += 1
-                self.log(f"step {self.step + 1}: cut back ({why}); increment {dt:.3g} -> "
-                         f"{max(dt * o.cutback, o.min_step):.3g}")
-                dt = max(dt * o.cutback, o.min_step)
-            iterations, linear = result.iterations, result.linear_iterations
-            self.hooks.commit()
-            passes = changes = 0
-            while passes < o.max_post_step_passes:
-                n = self.hooks.post_step()
-                if n == 0:
-                    break
-                passes += 1
-                changes += n
-                result = self.solver.solve()
-                iterations += result.iterations
-                linear += result.linear_iterations
-                if not result.converged:
-                    # cutting released more than the step can carry: unstable growth, or a stop
-                    recovered = self._recover(u, target)
-                    if recovered is None:
-                        self.set_load(self.fraction)
-                        report.failure = (f"step {self.step + 1}: the re-solve after cutting {n} cells at "
-                                          f"load fraction {target:.6g} did not converge "
-                                          f"({result.reason_name}), nor did the recovery")
-                        report.final_fraction = self.fraction
-                        return report
-                    result, target, how = recovered
-                    unstable, dt = True, target - self.fraction
-                    note = (note + "; " if note else "") + f"unstable after cutting: {how}"
-                    self.log(f"step {self.step + 1}: {note}")
-                self.hooks.commit()
-            else:
-                note = (note + "; " if note else "") + (f"post-step loop reached its bound of {passes} "
-                                                        "passes: the state may still change at this load")
-            if result.at_floor:
-                note = (note + "; " if note else "") + "Newton stopped at the round-off floor"
+            t_step = time.perf_counter()
+            lam0 = self.fraction
+            step = self._step(pair)
+            if isinstance(step, str):
+                report.failure = step
+                report.final_fraction = self.fraction
+                report.last_result = self.last_result
+                return report
+            out = step.out
+            report.last_result = out.result
+            if out.result is not None and out.result.at_floor:
+                out.notes.append("Newton stopped at the round-off floor")
+            self.fraction = p.load_fraction()
             self.step += 1
-            self.fraction = target
-            record = StepRecord(self.step, target * self.load_scale, target, dt, iterations, linear,
-                                cutbacks, passes, changes, unstable, note)
+            new = p.work()
+            work = math.nan
+            if new is not None:
+                work = 0.5 * (pair[0] + new[0]) * (new[1] - pair[1])
+                self.dissipated += out.dissipation
+                self.last_dissipation = out.dissipation
+                self.peak_force = max(self.peak_force, abs(new[0]))
+            pair = new
+            increment = self.fraction - lam0
+            record = StepRecord(self.step, self.fraction * self.load_scale, self.fraction, increment,
+                                out.iterations, out.linear, step.cutbacks, out.passes, out.changes,
+                                step.unstable,
+                                control=step.mode,
+                                dissipation_step=out.dissipation if new is not None else math.nan,
+                                dissipation_total=self.dissipated if new is not None else math.nan,
+                                wall_s=time.perf_counter() - t_step, note="; ".join(out.notes))
             report.records.append(record)
-            if result.iterations <= o.easy_iterations and cutbacks == 0:
-                dt = min(dt * o.growth, o.max_step)
-            self.increment = dt
+            self._adapt(step, increment, work)
             if self.on_step is not None:
                 self.on_step(record)
             elapsed = time.perf_counter() - t_start
             done = self.fraction - f_start
             eta = elapsed * (1.0 - self.fraction) / done if done > 0 else math.nan
-            self.log(f"step {self.step:4d}  load {record.load:.5g} ({100 * target:5.1f}%)  "
-                     f"Newton {iterations:2d}  KSP {linear:4d}  changed {changes:3d}  ETA {eta:6.1f} s")
+            energy = f"  D {self.dissipated:.4g} J" if new is not None else ""
+            self.log(f"step {self.step:4d}  {step.mode:11s} λ {self.fraction:.5g} ({record.load:.4g})  "
+                     f"Newton {out.iterations:2d}  KSP {out.linear:4d}  changed {out.changes:3d}{energy}  "
+                     f"ETA {eta:6.1f} s")
+            if new is not None and o.end_force_fraction > 0 and self.peak_force > 0 \
+                    and abs(new[0]) < o.end_force_fraction * self.peak_force:
+                report.completed, report.end = True, "separated"
+                report.final_fraction = self.fraction
+                self.log(f"separated: the reaction is {abs(new[0]) / self.peak_force:.2g} of its peak")
+                return report
         report.completed = self.fraction >= 1.0 - 1e-12
+        report.end = "load" if report.completed else ""
         report.final_fraction = self.fraction
         return report

@@ -3,9 +3,10 @@ a 3×3×5-node box pulled along z in 10 steps, run through `Run` with the shared
 
     python3 tests/checkpoint_scene.py --out DIR [--checkpoint-every K] [--restart DIR]
 
-The final state is written with rockfrac_fx.checkpoint to DIR/final (keyed by original node and cell
-indices, so runs on different rank counts compare directly). With ROCKFRAC_TEST_KILL_AFTER_STEP=N rank 0
-kills itself with SIGKILL right after the checkpoint of step N is written (a crash, for the test only).
+The final state (every stateful part of the run) is written with rockfrac_fx.checkpoint to DIR/final
+(keyed by original node and cell indices, so runs on different rank counts compare directly). With
+ROCKFRAC_TEST_KILL_AFTER_STEP=N rank 0 kills itself with SIGKILL right after the checkpoint of step N
+is written (a crash, for the test only).
 """
 
 import argparse
@@ -60,8 +61,7 @@ def main(argv: list[str]) -> int:
 
         run.stepper.on_step = record_then_kill
     code = run.execute()
-    final = {"step": run.stepper.step, "fraction": run.stepper.fraction}
-    checkpoint.save(scene, Path(args.out) / "final", final)
+    checkpoint.save(run.parts, scene.space, Path(args.out) / "final", {}, step=run.stepper.step)
     return code
 
 

@@ -36,7 +36,7 @@ def flaws_of(name, args):
 
 
 def step(scene, fraction_step, steps=1):
-    st = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    st = LoadStepper(scene,
                      StepperOptions(initial_step=fraction_step, max_step=fraction_step,
                                     min_step=fraction_step))
     report = st.run(max_steps=steps)
@@ -59,7 +59,7 @@ def elastic_stiffness(domain, name, args, contact):
 def test_initial_response_is_elastic_between_energy_bounds(comm, name):
     """Before any growth the VMIB response is linear elastic: its axial stiffness F/d after one step of
     0.01 ε_t equals that of the same scene with linear elasticity (VMIB's linear limit is exact for the
-    degree-9 rule, DESIGN §3; at strains ≤ 0.1 ε_t the bond law's own nonlinearity c·κⁿ is ≤ 2e-5:
+    degree-9 rule, docs/design.md §3; at strains ≤ 0.1 ε_t the bond law's own nonlinearity c·κⁿ is ≤ 2e-5:
     held to 1e-4). By the minimum of potential energy under the same prescribed displacements (all
     energies convex and positively homogeneous of degree 2, so F·d = 2·min energy) that stiffness lies
     strictly between the open-slot cube (flaw cells at the residual bulk stiffness, no contact: a
@@ -69,7 +69,8 @@ def test_initial_response_is_elastic_between_energy_bounds(comm, name):
     closed flaws must carry compression: stiffer than the open slots."""
     case = CASES[name]
     args = case.parser().parse_args([*NODES, "--steps", "1", "--increment", "0.01"])
-    scene, _, total = case.build(args, comm)
+    scene = case.build(args, comm)
+    total = -scene.total_load
     assert total == pytest.approx(0.01 * P.eps_t * 1.0, rel=1e-12)
     step(scene, 1.0)
     k = scene.reactions()[0] / -total
@@ -94,7 +95,7 @@ def test_closed_flaws_carry_the_remote_normal_traction_and_slide_down_dip(comm, 
     x–z plane; the 5-tet mesh is not mirror-symmetric, so a little is allowed)."""
     case = CASES[name]
     args = case.parser().parse_args([*NODES, "--steps", "1", "--increment", "0.01"])
-    scene, _, total = case.build(args, comm)
+    scene = case.build(args, comm)
     step(scene, 1.0)
     epm = scene.epm
     cells = epm.cells
@@ -128,14 +129,14 @@ def test_wings_start_at_the_tips_along_the_load_symmetrically(comm):
     cells is too, and each rotated normal is ± its partner's (to 1e-6: the fields agree to round-off)."""
     args = two_inclined_cracks.parser().parse_args(["--nodes", "11", "11", "11", "--steps", "30",
                                                     "--increment", "0.1"])
-    scene, _, _ = two_inclined_cracks.build(args, comm)
+    scene = two_inclined_cracks.build(args, comm)
     epm = scene.epm
     before = epm.cells.count()
     # one step to 1.2 ε_t, then steps of 0.1 ε_t (what is asserted holds for whichever step cuts first)
-    first = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    first = LoadStepper(scene,
                         StepperOptions(initial_step=0.4, max_step=0.4, min_step=0.4 / 64))
     assert not first.run(max_steps=1).failure
-    st = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    st = LoadStepper(scene,
                      StepperOptions(initial_step=1 / 30, max_step=1 / 30, min_step=1 / 240))
     st.fraction, st.step = first.fraction, first.step
     while epm.cells.count() == before and st.fraction < 2 / 3 - 1e-12:

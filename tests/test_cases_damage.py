@@ -39,7 +39,7 @@ PRISM_MESH = ["--mesh-size", "0.02", "--refine-size", "0.006"]  # 2,976 tets, 16
 
 def history(out: Path) -> list[dict]:
     with open(out / "history.csv") as f:
-        return [{k: v if k in ("note", "unstable") else float(v) for k, v in row.items()}
+        return [{k: v if k in ("note", "unstable", "control") else float(v) for k, v in row.items()}
                 for row in csv.DictReader(f)]
 
 
@@ -106,7 +106,7 @@ def step_damage(scene, law, args, steps: int, stop=None) -> list[np.ndarray]:
         out.append(law.history.damage()[:n].copy())
         increments.append(r.increment)
 
-    stepper = LoadStepper(scene.solver, scene.set_load, scene.hooks, stepper_options(args), on_step=record)
+    stepper = LoadStepper(scene, stepper_options(args), on_step=record)
     for _ in range(steps):
         stepper.run(max_steps=1)
         if stop is not None and stop():
@@ -138,7 +138,8 @@ def test_cylinder_initial_stiffness_within_discrete_voigt_reuss_bounds(comm, sha
     assert row["damaged_cells"] == 0 and row["cut_cells"] == 0
     k = row["force"] / row["displacement"]
 
-    scene, law, total = cylinder.build(cylinder.parser().parse_args(argv), comm)
+    scene = cylinder.build(cylinder.parser().parse_args(argv), comm)
+    law, total = scene.law, scene.total_load
     E_field = law.const["E"]
     E_i = owned_values(E_field).copy()
     E_bar = 73.5e9
@@ -147,7 +148,8 @@ def test_cylinder_initial_stiffness_within_discrete_voigt_reuss_bounds(comm, sha
     assert scene.solver.solve().converged
     k0 = scene.reactions()[0] / total
     q = ufl.TestFunction(compat.dg0_space(scene.domain))
-    energy = fem.assemble_vector(compat.form(0.5 * ufl.inner(scene.sigma, scene.eps) * q * scene.dx))
+    sigma = scene.material.stress
+    energy = fem.assemble_vector(compat.form(0.5 * ufl.inner(sigma, scene.eps) * q * scene.dx))
     n = compat.owned_cells(scene.domain)
     e = energy.array[compat.cell_dofs(q.ufl_function_space())[0][:n, 0]]
     sums = comm.allreduce(np.array([e.sum(), (e * E_i / E_bar).sum(), (e * E_bar / E_i).sum()]))
@@ -165,7 +167,8 @@ def test_cylinder_damage_starts_when_and_where_the_linear_solution_says(comm):
     D = 0, i.e. the linear state; the re-solves only add damage). The margins (±14 %) dwarf solver
     round-off; the set holds ≥ 1 cell by construction."""
     args = cylinder.parser().parse_args(CYLINDER_MESH + ["--steps", "1", "--increment", "1.0"])
-    scene, law, total = cylinder.build(args, comm)
+    scene = cylinder.build(args, comm)
+    law, total = scene.law, scene.total_load
     f = onset_fractions(scene, law)
     onset_mm = global_min(comm, f) * abs(total) * 1e3
     args.steps, args.increment = 4, onset_mm / 3.5
@@ -212,7 +215,8 @@ def test_prism_first_damage_at_the_rim_and_wings_steeper_than_the_flaw(comm):
     |n_z| < sin 45° = |n_z| of the flaw. (Later, as the crack runs through the coarse prism, cells cut
     in the lateral, mode III parts of the front tilt more: the assertion holds for the first wings.)"""
     args = prism.parser().parse_args(PRISM_MESH + ["--steps", "1", "--increment", "0.1"])
-    scene, law, total = prism.build(args, comm)
+    scene = prism.build(args, comm)
+    law, total = scene.law, scene.total_load
     n = compat.owned_cells(scene.domain)
     flaw_cells = scene.epm.cells.mask[:n].copy()
     f = np.where(flaw_cells, np.inf, onset_fractions(scene, law))

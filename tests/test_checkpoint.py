@@ -83,15 +83,18 @@ def test_killed_and_restarted_run_equals_uninterrupted_run(tmp_path, ranks):
     assert "restart: step 3" in resumed.stdout
 
     reference, restarted = final_state(full), final_state(killed)
-    assert reference["part.keys"].size > 0 and np.any(reference["cell.law.D"] > 0)
+    assert np.any(reference["cell.cut.cut"] > 0.5) and np.any(reference["cell.law.D"] > 0)
     assert_same(reference, restarted)
     # history.csv: one header, every step once, the same values as the uninterrupted run
     a, b = history(full), history(killed)
     assert [r["step"] for r in b] == [str(s) for s in range(1, STEPS + 1)]
+    real = ("force", "dissipation_step", "dissipation_total")   # solver round-off
     for ra, rb in zip(a, b, strict=True):
         assert ra.keys() == rb.keys()
-        np.testing.assert_allclose(float(rb["force"]), float(ra["force"]), rtol=1e-10)
-        assert {k: v for k, v in ra.items() if k != "force"} == {k: v for k, v in rb.items() if k != "force"}
+        for k in real:
+            np.testing.assert_allclose(float(rb[k]), float(ra[k]), rtol=1e-10, atol=1e-10 * abs(float(ra[k])))
+        exact = set(ra) - set(real) - {"wall_s"}
+        assert {k: ra[k] for k in exact} == {k: rb[k] for k in exact}
     summary = json.loads((killed / "summary.json").read_text())
     assert summary["completed"] and summary["steps"] == STEPS
 
@@ -106,7 +109,7 @@ def test_restart_from_another_rank_count(tmp_path):
     resumed = launch(1, killed, "--restart", str(killed))
     assert resumed.returncode == 0, resumed.stderr
     a, b = final_state(full), final_state(killed)
-    np.testing.assert_array_equal(a["part.keys"], b["part.keys"])
+    np.testing.assert_array_equal(a["cell.cut.cut"], b["cell.cut.cut"])
     for name in a:   # different partitions: same state up to the solver's round-off
         scale = max(float(np.nanmax(np.abs(a[name]), initial=0.0)), 1e-300)
         np.testing.assert_allclose(b[name], a[name], rtol=1e-6, atol=1e-6 * scale, err_msg=name)

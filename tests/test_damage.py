@@ -181,7 +181,7 @@ def test_uniaxial_box_closed_forms(comm, case):
     total_strain = 12 * S / E
     scene = box_scene(comm, law, sign * total_strain * LENGTHS[2])
     history = []
-    LoadStepper(scene.solver, scene.set_load, scene.hooks, fixed_steps(20),
+    LoadStepper(scene, fixed_steps(20),
                 on_step=lambda r: history.append((r, scene.reactions()[0], owned_damage(law).copy()))).run()
     assert len(history) == 20
     for record, reaction, D in history:
@@ -202,6 +202,25 @@ def test_uniaxial_box_closed_forms(comm, case):
     assert set(critical.modes) <= {SHEAR if case == "compression-mohr-coulomb" else TENSION}
 
 
+class OnPath:
+    """A scene whose load follows path(fraction) (the stepper's Problem; fixed steps, no rollback)."""
+
+    def __init__(self, scene, path):
+        self.scene, self.follow, self.fraction = scene, path, 0.0
+        self.u, self.solver, self.hooks, self.stateful, self.path = (scene.u, scene.solver, scene.hooks,
+                                                                     scene.stateful, None)
+
+    def set_load(self, fraction):
+        self.fraction = fraction
+        self.scene.set_load(self.follow(fraction))
+
+    def load_fraction(self):
+        return self.fraction
+
+    def work(self):
+        return None
+
+
 def test_damage_never_decreases_on_load_unload(comm):
     """Heterogeneous σ_t (Weibull a = 3) on a 3×3×4-node box: tension to the mean onset strain (about
     half the cells fail), unloading to 0, compression, unloading. D is non-decreasing at every step
@@ -215,7 +234,7 @@ def test_damage_never_decreases_on_load_unload(comm):
     knots = ([0.0, 0.4, 0.6, 0.8, 1.0], [0.0, 1.0, 0.0, -1.0, 0.0])
     path = lambda f: float(np.interp(f, *knots))  # noqa: E731
     history = []
-    LoadStepper(scene.solver, lambda f: scene.set_load(path(f)), scene.hooks, fixed_steps(20),
+    LoadStepper(OnPath(scene, path), fixed_steps(20),
                 on_step=lambda r: history.append((path(r.fraction), scene.reactions()[0],
                                                   owned_damage(law).copy()))).run()
     assert len(history) == 20
@@ -250,7 +269,7 @@ def test_accept_bounds_newly_damaged_cells(comm):
     (accept_at_min_step). Exactly one step damages the (uniform) box."""
     law = Damage(params(), max_new_damaged=0)
     scene = box_scene(comm, law, 2.2 * SIGMA_T / E * LENGTHS[2])
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=0.25, max_step=0.25, growth=1.0, min_step=0.1)).run()
     assert report.completed
     assert sum(r.cutbacks for r in report.records) >= 1
@@ -296,5 +315,5 @@ def test_point_law_is_the_scene_law(comm):
     point = drive(law, "uniaxial-stress", 3 * SIGMA_T / E, 3)["stress"][-1]
     scene_law = Damage(params())
     scene = box_scene(comm, scene_law, 3 * SIGMA_T / E * LENGTHS[2])
-    LoadStepper(scene.solver, scene.set_load, scene.hooks, fixed_steps(3)).run()
+    LoadStepper(scene, fixed_steps(3)).run()
     assert scene.reactions()[0] == pytest.approx(point, rel=REL)

@@ -27,7 +27,7 @@ def run_box(comm, strain, contact=None, plane_strain=False, **kw):
     if plane_strain:
         fixed.append(Fixed(Face("ymax"), (1,)))
     scene = Scene(domain, law, fixed, [Displacement(Face("zmax"), 2, strain)], epm=epm)
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=1 / 8, max_step=1 / 8, min_step=1 / 512)).run()
     assert report.completed, report.failure
     n_cells = domain.topology.index_map(3).size_global
@@ -81,7 +81,7 @@ def test_damage_epm_serial_equals_parallel(comm):
         driven = [Displacement(Face("zmax"), 2, 2 * 2.5 * P.sigma_t / P.E)]
         scene = Scene(domain, law, fixed, driven, epm=epm)
         curve = []
-        LoadStepper(scene.solver, scene.set_load, scene.hooks,
+        LoadStepper(scene,
                     StepperOptions(initial_step=1 / 10, max_step=1 / 10, min_step=1 / 640),
                     on_step=lambda rec, s=scene, out=curve: out.append(s.reactions()[0])).run()
         keys = compat.original_cell_index(domain)[epm.cells.partition.cells]

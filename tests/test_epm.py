@@ -34,7 +34,7 @@ def through_flaw_scene(comm, sign, contact=None):
 
 
 def solve_steps(scene, steps=2):
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=1 / steps, max_step=1 / steps)).run()
     assert report.completed, report.failure
     return report
@@ -87,7 +87,7 @@ def test_frictionless_inclined_flaw_slides_and_friction_sticks(comm):
     """Frictionless: the faces slide by the order of the closed-form mean slip of an inclined penny
     crack, (2/3)·8(1−ν)aτ/(π(2−ν)G) with τ = σ sinβ cosβ (within a factor 2: the 6-cells-per-radius
     staircase and the finite cube dominate). With μ = 0.9 > tan 30° (τ_eff = σ sinβ(cosβ − μ sinβ) < 0 in
-    the dip convention of DESIGN §7 with β measured from the plane) the faces stick: the slip is only
+    the dip convention of docs/design.md §6 with β measured from the plane) the faces stick: the slip is only
     the stick penalty's own compliance τ·h/K_n (asserted ≤ 1.5× it), an order of magnitude below the
     frictionless slip."""
     slip_free, force = inclined_penny(comm, None)
@@ -158,7 +158,7 @@ def test_growth_is_the_same_serially_and_in_parallel(comm):
         scene, epm = notched_vmib_scene(c)
         initial = epm.cells.count()
         curve = []
-        report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+        report = LoadStepper(scene,
                              StepperOptions(initial_step=0.05, max_step=0.05, min_step=0.05 / 32),
                              on_step=lambda rec, s=scene, out=curve: out.append(s.reactions()[0])).run()
         results.append((report, np.array(curve), *cut_keys(scene, epm), initial))

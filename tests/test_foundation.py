@@ -50,12 +50,12 @@ def stiffening_law(beta):
     class Stiffening:
         name = "stiffening"
 
-        def build(self, domain, eps):
-            from rockfrac_fx.stepping import NoHooks
+        def build(self, domain, eps, cut_mask=None):
+            from rockfrac_fx.materials.base import Material
 
             lmbda, mu = lame(E, NU)
             sigma = lmbda * ufl.tr(eps) * ufl.Identity(3) + 2 * mu * (1 + beta * ufl.inner(eps, eps)) * eps
-            return sigma, NoHooks()
+            return Material(sigma)
 
     return Stiffening()
 
@@ -73,14 +73,14 @@ def test_stepper_cuts_back_and_recovers(comm):
     law must equal a reference solved in 64 equal steps (to the Newton tolerance, 1e-8 relative)."""
     law = stiffening_law(beta=4000.0)
     scene = tension_scene(comm, law, SolverOptions(max_iterations=4, rtol=1e-11, atol=1e-6))
-    stepper = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    stepper = LoadStepper(scene,
                           StepperOptions(initial_step=1.0, max_step=1.0, min_step=1e-3))
     report = stepper.run()
     assert report.completed, report.failure
     assert report.records[0].cutbacks >= 1
     assert len(report.records) >= 2
     reference = tension_scene(comm, law, SolverOptions(max_iterations=30, rtol=1e-11, atol=1e-6))
-    ref = LoadStepper(reference.solver, reference.set_load, reference.hooks,
+    ref = LoadStepper(reference,
                       StepperOptions(initial_step=1 / 64, max_step=1 / 64, growth=1.0)).run()
     assert ref.completed and len(ref.records) == 64
     diff = comm.allreduce(np.abs(scene.u.x.array - reference.u.x.array).max(), op=MPI.MAX)
@@ -92,7 +92,7 @@ def test_stepper_stops_at_min_step_keeping_last_state(comm):
     the stepper must stop at its minimum step with a report and leave the last converged state (zero
     load, zero displacement)."""
     scene = tension_scene(comm, stiffening_law(beta=4000.0), SolverOptions(max_iterations=1, rtol=1e-12))
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=0.5, min_step=0.1, jump_iterations=0)).run()
     assert not report.completed
     assert "minimum step" in report.failure
@@ -118,7 +118,7 @@ def test_parallel_answer_equals_serial(comm):
     for c in (comm, MPI.COMM_SELF):
         scene = tension_scene(c, law)
         values = []
-        LoadStepper(scene.solver, scene.set_load, scene.hooks,
+        LoadStepper(scene,
                     StepperOptions(initial_step=0.25, max_step=0.25, growth=1.0),
                     on_step=lambda rec, s=scene, out=values: out.append(s.reactions()[0])).run()
         histories.append(np.array(values))

@@ -101,7 +101,7 @@ def cylinder_compression(comm, shape: float, steps: int = 16):
                   [Displacement(Face("zmax"), 2, -0.8 * SIGMA_C / E * H)],
                   solver_options=SolverOptions(atol=1e-12 * SIGMA_C * area))   # newtons: ~4e7 N peak
     stress = []
-    LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    LoadStepper(scene,
                 StepperOptions(initial_step=1 / steps, max_step=1 / steps, growth=1.0),
                 on_step=lambda r: stress.append(-scene.reactions()[0] / area)).run()
     return law, domain, np.array(stress)

@@ -20,7 +20,7 @@ from meshes.gmsh_shapes import disc_distance_expression
 
 COMM = MPI.COMM_WORLD
 
-# The paper's grids (DESIGN.md §6) and their stated tetrahedron counts.
+# The paper's grids (docs/design.md §11) and their stated tetrahedron counts.
 PAPER_GRIDS = [
     ((12, 24, 34), 41_745),
     ((26, 26, 26), 78_125),

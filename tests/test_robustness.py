@@ -34,6 +34,7 @@ from cases import (
 )
 from meshes.box import box_mesh, box_points_cells
 from rockfrac_fx import compat
+from rockfrac_fx.case import damage_law
 from rockfrac_fx.cli import MAX_STEPS
 from rockfrac_fx.epm.contact import ContactParameters, contact_tractions, gap
 from rockfrac_fx.epm.flaws import disc, inclined_normal, rectangle
@@ -41,13 +42,14 @@ from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.heterogeneity import weibull_field
 from rockfrac_fx.loading import Displacement, Face, Fixed, Point
 from rockfrac_fx.materials import vmib
+from rockfrac_fx.materials.base import Material
 from rockfrac_fx.materials.damage import Damage, DamageParameters
 from rockfrac_fx.materials.elastic import Elastic, lame
 from rockfrac_fx.mesh_check import check_mesh
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.solver import SolverOptions
 from rockfrac_fx.sphere import get_rule
-from rockfrac_fx.stepping import LoadStepper, NoHooks, StepperOptions
+from rockfrac_fx.stepping import LoadStepper, StepperOptions
 from rockfrac_fx.validate import (
     MODULUS_RANGE,
     STRESS_RANGE,
@@ -359,7 +361,8 @@ def test_weibull_none_is_homogeneous(comm):
     p = heterogeneous_cylinder.parser()
     args = p.parse_args(["--weibull-E", "none", "--weibull-strength", "None"])
     assert (args.weibull_E, args.weibull_strength) == (None, None)
-    params = heterogeneous_cylinder.material(box_mesh(comm, (1.0, 1.0, 1.0), (3, 3, 3)), args)
+    law = damage_law(box_mesh(comm, (1.0, 1.0, 1.0), (3, 3, 3)), args, E=args.E, sigma_c=args.sigma_c)
+    params = law.params
     assert isinstance(params.E, float) and params.E == args.E
     assert isinstance(params.sigma_c, float) and params.sigma_c == args.sigma_c
     defaults = heterogeneous_cylinder.parser().parse_args([])
@@ -389,9 +392,9 @@ def test_compression_cases_record_the_built_flaw_size(monkeypatch, tmp_path, mod
     captured = {}
 
     def scene(args, flaws, name, comm=None):
-        return SimpleNamespace(epm=SimpleNamespace(flaws=flaws)), None, 1.0
+        return SimpleNamespace(epm=SimpleNamespace(flaws=flaws))
 
-    def run(scene, law, args, **kwargs):
+    def run(scene, args, **kwargs):
         captured.update(kwargs["parameters"])
         return 0
 
@@ -510,7 +513,7 @@ def test_tiny_load_step_solves(comm):
     total = 3 * VMIB_PARAMS.eps_t
     scene = Scene(domain, law, rollers(), [Displacement(Face("zmax"), 2, total)], name="vmib_tiny")
     reactions = []
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=step, max_step=step, min_step=step / 64),
                          on_step=lambda r: reactions.append((r, scene.reactions()[0]))).run(max_steps=3)
     assert [r.step for r, _ in reactions] == [1, 2, 3] and not report.failure
@@ -544,7 +547,7 @@ def test_load_step_20_times_the_default_cuts_back(comm, factor):
     for layered uniaxial strain; measured 4e-15)."""
     scene, law, layer, total = weak_layer_damage_scene(comm, max_new_damaged=5)   # 1 hexahedron per layer
     step = factor * DEFAULT_STEP
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=step, max_step=step, min_step=step / 64)).run()
     assert report.completed, report.failure
     cutbacks = sum(r.cutbacks for r in report.records)
@@ -570,7 +573,7 @@ def through_cut_scene(comm, sign, K_n_factor=1.0):
     epm = ElementPartition(domain, contact, flaws=[flaw], grow=False)
     scene = Scene(domain, Elastic(E, NU), lateral_rollers(), [Displacement(Face("zmax"), 2, sign * 1e-4)],
                   epm=epm, name="through_cut")
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=0.5, max_step=0.5)).run()
     assert report.completed, report.failure
     layer_cells = 2 * 2 * 5
@@ -587,7 +590,7 @@ def crack_plane_forces(scene, epm) -> tuple[float, float]:
     w.interpolate(lambda x: np.vstack([0 * x[0], 0 * x[0], np.clip((x[2] - 0.4) / 0.2, 0.0, 1.0)]))
     t_n, _ = contact_tractions(scene.u, epm.cells, epm.K_n, epm.K_s, epm.h)
     contact = compat.assemble_scalar(compat.form(epm.cells.weight * t_n * scene.dx), scene.domain.comm)
-    bulk_form = ufl.inner(epm.bulk_factor() * scene.sigma, ufl.sym(ufl.grad(w))) * scene.dx
+    bulk_form = ufl.inner(epm.bulk_factor() * scene.material.stress, ufl.sym(ufl.grad(w))) * scene.dx
     return contact, compat.assemble_scalar(compat.form(bulk_form), scene.domain.comm)
 
 
@@ -642,7 +645,7 @@ def test_zero_shear_stiffness_inclined_flaw_solves(comm):
              Fixed(Point((1.0, 0.0, 0.0)), (1,))]
     scene = Scene(domain, Elastic(E, NU), fixed, [Displacement(Face("zmax"), 2, -1e-4)], epm=epm,
                   solver_options=SolverOptions(linear_solver="lu"), name="ks0")
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=0.5, max_step=0.5)).run()
     assert report.completed, report.failure
     assert_finite(comm, scene.u)
@@ -675,7 +678,7 @@ def test_full_damage_layer_is_springs_in_series(comm):
     dofs = compat.cell_dofs(law.D.function_space)[0][:, 0]
     law.D.x.array[dofs[layer]] = DAMAGE.D_max
     law.D.x.scatter_forward()
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=0.5, max_step=0.5)).run()
     assert report.completed, report.failure
     M = constrained_modulus(DAMAGE.E, DAMAGE.nu)
@@ -700,7 +703,7 @@ def test_weibull_shape_extremes_solve(comm, shape):
     total = 2 * DAMAGE.sigma_t / DAMAGE.E
     scene = Scene(domain, law, lateral_rollers(), [Displacement(Face("zmax"), 2, total)],
                   solver_options=SolverOptions(atol=1e-12 * DAMAGE.sigma_c), name="weibull")
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=0.25, max_step=0.25)).run()
     assert report.completed, report.failure
     assert scene.solver.solve().converged
@@ -725,10 +728,10 @@ class SqrtLaw:
     def __init__(self, eps0: float):
         self.eps0 = eps0
 
-    def build(self, domain, eps):
+    def build(self, domain, eps, cut_mask=None):
         lmbda, mu = lame(E, NU)
         sigma = (lmbda * ufl.tr(eps) * ufl.Identity(3) + 2 * mu * eps) * ufl.sqrt(1 - ufl.tr(eps) / self.eps0)
-        return sigma, NoHooks()
+        return Material(sigma)
 
 
 def test_nan_residual_stops_with_a_report(comm):
@@ -742,7 +745,7 @@ def test_nan_residual_stops_with_a_report(comm):
     scene = Scene(domain, SqrtLaw(eps0), lateral_rollers(), [Displacement(Face("zmax"), 2, 2 * eps0)],
                   name="nan_law")
     states = []
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=0.3, max_step=0.3, min_step=0.3 / 32),
                          on_step=lambda r: states.append(scene.u.x.array.copy())).run()
     assert not report.completed

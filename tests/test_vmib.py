@@ -93,7 +93,7 @@ def test_single_bond_peak_closed_form(sign):
     assert result["peak"]["strain"] == pytest.approx(sign * eps_pk, rel=1e-5)
     assert result["peak"]["stress"] == pytest.approx(sign * 4 * np.pi * k * eps_pk * np.exp(-1 / PARAMS.n),
                                                      rel=1e-5)
-    assert eps_pk / eps_b == pytest.approx(1.1362, abs=1e-4)   # DESIGN.md §3
+    assert eps_pk / eps_b == pytest.approx(1.1362, abs=1e-4)   # docs/design.md §3
 
 
 def tension_scene(comm, rule="lebedev-14", nodes=(3, 3, 5), irreversible=True, strain=1.9):
@@ -148,7 +148,7 @@ def test_tangent_matches_finite_difference(comm):
 def run_curve(comm, **kw):
     scene, law = tension_scene(comm, **kw)
     curve = []
-    stepper = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    stepper = LoadStepper(scene,
                           StepperOptions(initial_step=0.05, max_step=0.05, min_step=0.05 / 64, growth=1.0),
                           on_step=lambda rec: curve.append((rec.fraction, scene.reactions()[0])))
     report = stepper.run()
@@ -182,7 +182,7 @@ def test_bound_on_new_broken_cells_cuts_back_and_reports_unstable(comm):
     law = vmib.VMIB(PARAMS, get_rule("lebedev-14"), max_new_broken=0)
     fixed = [Fixed(Face("zmin"), (2,)), Fixed(Face("xmin"), (0,)), Fixed(Face("ymin"), (1,))]
     scene = Scene(domain, law, fixed, [Displacement(Face("zmax"), 2, 2.0 * 1.6 * PARAMS.eps_t)])
-    report = LoadStepper(scene.solver, scene.set_load, scene.hooks,
+    report = LoadStepper(scene,
                          StepperOptions(initial_step=0.1, max_step=0.1, min_step=0.1 / 8)).run()
     assert report.completed
     flagged = [r for r in report.records if r.unstable]

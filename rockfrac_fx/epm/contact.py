@@ -1,4 +1,4 @@
-"""Penalty contact and fluid pressure on the partition faces of cut tetrahedra (DESIGN.md §5).
+"""Penalty contact and fluid pressure on the partition faces of cut tetrahedra (docs/design.md §6).
 
 For a cut cell with gap vector d = x̄_B − x̄_A, crack normal n (group B on its + side) and section
 area A_c, the displacement jump of a P1 field is w = ∇u·d, its normal part g = w·n (> 0 opening) and
@@ -24,6 +24,7 @@ from mpi4py import MPI
 
 from rockfrac_fx import compat
 from rockfrac_fx.epm.partition import Partition, merge
+from rockfrac_fx.state import State
 from rockfrac_fx.validate import check_finite_range
 
 
@@ -49,8 +50,12 @@ class ContactParameters:
 class CutCells:
     """The partitioned cells of a mesh as DG0 fields (what the forms see) and numpy arrays (output).
 
-    Owners decide: `add` takes owned cells only and ghosts follow by a forward scatter.
-    """
+    Owners decide: `add` takes owned cells only and ghosts follow by a forward scatter. Stateful: the
+    DG0 fields and, per cell, the partition (kind, polygon, area, and the input nodes of group B: the
+    local vertex order depends on the partitioning of the mesh)."""
+
+    key = "cut"
+    FIELDS = ("cut", "pressurised", "weight", "normal", "gap")
 
     def __init__(self, domain: mesh.Mesh):
         self.domain = domain
@@ -68,6 +73,29 @@ class CutCells:
                                                             self.vertices[:, 2] - self.vertices[:, 0]),
                                        self.vertices[:, 3] - self.vertices[:, 0])) / 6.0
         self.partition = Partition.empty()   # owned cut cells, sorted by cell index
+        self._input_vertices = compat.cell_input_vertices(domain)
+
+    def state(self) -> State:
+        n = len(self.volume)
+        part = self.partition
+        cells = {name: getattr(self, name).x.array.reshape(n, -1).copy() for name in self.FIELDS}
+        kind, area = np.zeros(n, dtype=np.int8), np.zeros(n)
+        polygon, side_b = np.zeros((n, 4, 3)), np.full((n, 4), -1, dtype=np.int64)
+        kind[part.cells], area[part.cells], polygon[part.cells] = part.kind, part.area, part.polygon
+        side_b[part.cells] = np.where(part.side_b, self._input_vertices[part.cells], -1)
+        return State(cells=cells | {"kind": kind, "area": area, "polygon": polygon, "side_b_nodes": side_b})
+
+    def restore_state(self, state: State) -> None:
+        c = state.cells
+        for name in self.FIELDS:
+            f = getattr(self, name)
+            f.x.array[:] = c[name].reshape(-1)
+            f.x.scatter_forward()
+        cells = np.flatnonzero(c["cut"][: self.n_owned, 0] > 0.5)
+        side_b = (self._input_vertices[cells][:, :, None] == c["side_b_nodes"][cells][:, None, :]).any(axis=2)
+        self.partition = Partition(cells=cells.astype(np.int64), normal=c["normal"][cells], side_b=side_b,
+                                   kind=c["kind"][cells].astype(np.int8), polygon=c["polygon"][cells],
+                                   area=c["area"][cells], gap_vector=c["gap"][cells])
 
     @property
     def mask(self) -> np.ndarray:

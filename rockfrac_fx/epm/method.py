@@ -32,6 +32,8 @@ from rockfrac_fx.epm.marking import (
 )
 from rockfrac_fx.epm.partition import flaw_cut
 from rockfrac_fx.loading import bounding_box
+from rockfrac_fx.materials.base import CutCandidates
+from rockfrac_fx.stepping import NoHooks
 from rockfrac_fx.validate import ParameterError, check_finite_range
 
 
@@ -64,7 +66,6 @@ class ElementPartition:
         self.residual_bulk = fem.Constant(domain, c.residual_bulk)
         self.total_pressure = pressure
         self.pressure = fem.Constant(domain, 0.0) if pressure is not None else None
-        self.candidates = None
 
     @property
     def active(self) -> bool:
@@ -86,51 +87,9 @@ class ElementPartition:
         return contact_residual(u, v, self.cells, dx, self.K_n, self.K_s, self.h, self.friction,
                                 self.pressure)
 
-    def bind(self, strain: ufl.core.expr.Expr, candidates) -> None:
-        """Called by the scene: the strain (for default crack normals) and the law's cut criterion,
-        `candidates() -> (owned cells, normals or None)`; None: most tensile principal strain."""
-        self._tensor = fem.Function(compat.dg0_space(self.domain, (3, 3)))
-        self._tensor_expr = compat.expression(strain, self._tensor.function_space)
-        self.candidates = candidates
-
     def set_load(self, fraction: float) -> None:
         if self.pressure is not None:
             self.pressure.value = fraction * self.total_pressure
-
-    # StepHooks -------------------------------------------------------------------------------
-    def accept(self) -> tuple[bool, str]:
-        return True, ""
-
-    def commit(self) -> None:
-        pass
-
-    def restore(self) -> None:
-        pass
-
-    def force(self) -> int:
-        return 0
-
-    def post_step(self) -> int:
-        """Cut the cells the law names (not cut yet; one that would join a pressurised crack only if it
-        frees no vertex: `keep_vertices_held`); global number of new cuts."""
-        if not self.grow or self.candidates is None:
-            return 0
-        owned, normals = self.candidates()
-        owned = np.asarray(owned, dtype=np.int32)
-        new = ~self.cells.mask[owned]
-        wet = touches_pressurised(self.domain, self.cells, owned[new])
-        keep = keep_vertices_held(self.cells, owned[new]) | ~wet
-        new[new], wet = keep, wet[keep]
-        owned = owned[new]
-        if self.domain.comm.allreduce(len(owned), op=MPI.SUM) == 0:
-            return 0
-        if normals is None:
-            self._tensor.interpolate(self._tensor_expr)
-            normals = principal_normals(self._tensor.x.array.reshape(-1, 3, 3)[owned])
-        else:
-            normals = np.asarray(normals)[new]
-        part = cut_through_centroids(self.cells, owned, normals, self.length_scale)
-        return self.cells.add(part, pressurised=np.isin(part.cells, owned[wet]))
 
     # Observables -----------------------------------------------------------------------------
     def opening_volume(self, u: fem.Function, dx: ufl.Measure, pressurised_only: bool = True,
@@ -156,3 +115,39 @@ def _global_max_edge(domain: mesh.Mesh) -> float:
     edges = [np.linalg.norm(v[:, i] - v[:, j], axis=1) for i in range(4) for j in range(i + 1, 4)]
     local = float(np.max(edges)) if v.size else 0.0
     return float(domain.comm.allreduce(local, op=MPI.MAX))
+
+
+class Growth(NoHooks):
+    """The post-step routine of the element partition method (step hooks): after a committed step, cut
+    the cells the law names.
+
+    candidates() -> (owned cells, unit crack normals or None) is the law's criterion
+    (`Material.cut_candidates`); where it gives no normals (VMIB), the crack runs normal to the most
+    tensile principal direction of `strain`, the scene's strain. A cell not cut yet is cut, and one that
+    would join a pressurised crack only if it frees no vertex (`keep_vertices_held`)."""
+
+    def __init__(self, epm: ElementPartition, strain: ufl.core.expr.Expr, candidates: CutCandidates):
+        self.epm = epm
+        self.candidates = candidates
+        self._tensor = fem.Function(compat.dg0_space(epm.domain, (3, 3)))
+        self._tensor_expr = compat.expression(strain, self._tensor.function_space)
+
+    def post_step(self) -> int:
+        """Global number of new cuts."""
+        epm, cells = self.epm, self.epm.cells
+        owned, normals = self.candidates()
+        owned = np.asarray(owned, dtype=np.int32)
+        new = ~cells.mask[owned]
+        wet = touches_pressurised(epm.domain, cells, owned[new])
+        keep = keep_vertices_held(cells, owned[new]) | ~wet
+        new[new], wet = keep, wet[keep]
+        owned = owned[new]
+        if epm.domain.comm.allreduce(len(owned), op=MPI.SUM) == 0:
+            return 0
+        if normals is None:
+            self._tensor.interpolate(self._tensor_expr)
+            normals = principal_normals(self._tensor.x.array.reshape(-1, 3, 3)[owned])
+        else:
+            normals = np.asarray(normals)[new]
+        part = cut_through_centroids(cells, owned, normals, epm.length_scale)
+        return cells.add(part, pressurised=np.isin(part.cells, owned[wet]))

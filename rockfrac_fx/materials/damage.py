@@ -1,4 +1,4 @@
-"""Isotropic scalar damage with Mohr–Coulomb shear and tensile failure (paper eqs. 6–11, DESIGN.md §4).
+"""Isotropic scalar damage with Mohr–Coulomb shear and tensile failure (paper eqs. 6–11, docs/design.md §5).
 
 Stress (eq. 8): σ = (1 − D) C:ε, with C isotropic from per-cell E, ν and D a DG0 field (one value per
 cell: P1 strains are constant per tetrahedron). D is irreversible and 0 ≤ D ≤ D_max < 1: the residual
@@ -54,6 +54,8 @@ from mpi4py import MPI
 
 from rockfrac_fx import compat
 from rockfrac_fx.materials import elastic
+from rockfrac_fx.materials.base import Material
+from rockfrac_fx.state import State
 from rockfrac_fx.stepping import within_limit
 from rockfrac_fx.validate import ParameterError, check_choice, check_finite_range, check_int_range
 
@@ -207,13 +209,35 @@ class Damage:
         self.max_new_damaged = max_new_damaged
         self.change_tol = change_tol
 
-    def build(self, domain, eps):
+    def build(self, domain, eps, cut_mask: Callable[[], np.ndarray] | None = None) -> Material:
+        """The damage material of `domain` (rockfrac_fx.materials.base); with `cut_mask`, D changes in
+        cut cells do not count as post-step changes (their bulk is a residual: they change nothing)."""
         p = self.params
         self.const = {k: v if isinstance(v, fem.Function) else fem.Constant(domain, float(v))
                       for k, v in ((k, getattr(p, k)) for k in FIELD_NAMES)}
         self.D = fem.Function(compat.dg0_space(domain), name="damage")
-        self.history = DamageHistory(self, domain, eps)
-        return stress(eps, self.D, self.const["E"], self.const["nu"]), self.history
+        self.history = DamageHistory(self, domain, eps, cut_mask)
+        E, nu = self.const["E"], self.const["nu"]
+        return Material(stress(eps, self.D, E, nu), hooks=self.history, state=self.history,
+                        output=self.D, damage=lambda: self.D.x.array,
+                        cut_candidates=self.history.cut_candidates, parameters=self.summary(domain))
+
+    def summary(self, domain) -> dict:
+        """The parameters as numbers for summary.json; a heterogeneous one (a Weibull field) as its mean
+        over the mesh's cells, summed exactly in original cell order: the same on any number of ranks
+        (a restart compares these numbers). Collective."""
+        values: dict = {"tension_onset": self.params.tension_onset, "D_max": self.params.D_max}
+        comm, n = domain.comm, compat.owned_cells(domain)
+        keys = compat.original_cell_index(domain)[:n]
+        for name, c in self.const.items():
+            if isinstance(c, fem.Function):       # local: a field or a number, as DamageParameters allows
+                parts = comm.allgather((keys, c.x.array[:n]))                       # DG0: dof = cell
+                order = np.argsort(np.concatenate([q[0] for q in parts]))
+                cells = np.concatenate([q[1] for q in parts])[order]
+                values[f"{name}_mean"] = math.fsum(cells) / len(cells)
+            else:
+                values[name] = float(c.value)
+        return values
 
     def cells_at_critical(self) -> CriticalCells:
         """Owned cells with D ≥ D_c and their crack normals from the current strain (collective)."""
@@ -229,7 +253,9 @@ class DamageHistory:
     capped at D_max, and each counted change exceeds change_tol (besides the stepper's own bound).
     """
 
-    def __init__(self, law: Damage, domain, eps):
+    key = "law"
+
+    def __init__(self, law: Damage, domain, eps, cut_mask: Callable[[], np.ndarray] | None = None):
         self.law = law
         self.comm = domain.comm
         self.n_owned = compat.owned_cells(domain)
@@ -240,10 +266,10 @@ class DamageHistory:
         self._d_dofs = compat.cell_dofs(law.D.function_space)[0][:, 0]
         self.mode = np.zeros(len(self._d_dofs), dtype=np.int8)   # mode of the last increase of D
         self._changes = 0
-        # set by the scene when an element partition cuts cells: bool per local cell, cut or not. A cut
-        # cell's bulk stress is scaled to a residual, so its D no longer matters and its changes do
-        # not count as post-step changes (they would force re-solves that change nothing).
-        self.cut_mask: Callable[[], np.ndarray] | None = None
+        # bool per local cell, cut or not (an element partition's). A cut cell's bulk stress is scaled
+        # to a residual, so its D no longer matters and its changes do not count as post-step changes
+        # (they would force re-solves that change nothing).
+        self.cut_mask = cut_mask
 
     def _cell_strains(self) -> np.ndarray:
         self.strain.interpolate(self.expr)
@@ -298,8 +324,15 @@ class DamageHistory:
         changes, self._changes = self._changes, 0
         return changes
 
-    def restore(self) -> None:
-        """Nothing to undo: D changes only in commit, after the step is accepted."""
+    def state(self) -> State:
+        """D and the failure mode of every local cell (Stateful)."""
+        return State(cells={"D": self.damage(), "mode": self.mode})
+
+    def restore_state(self, state: State) -> None:
+        self.law.D.x.array[self._d_dofs] = state.cells["D"]
+        self.law.D.x.scatter_forward()
+        self.mode[:] = state.cells["mode"]
+        self._changes = 0
 
     def cells_at_critical(self) -> CriticalCells:
         n = self.n_owned

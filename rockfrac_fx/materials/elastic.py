@@ -5,7 +5,7 @@ from __future__ import annotations
 import ufl
 from dolfinx import fem
 
-from rockfrac_fx.stepping import NoHooks
+from rockfrac_fx.materials.base import Material
 from rockfrac_fx.validate import check_finite_range
 
 
@@ -34,7 +34,7 @@ class Elastic:
         self.E_value = check_finite_range("E", E, low=0.0, low_open=True)
         self.nu_value = check_finite_range("nu", nu, low=0.0, high=0.5, high_open=True)
 
-    def build(self, domain, eps):
+    def build(self, domain, eps, cut_mask=None) -> Material:
         self.E = fem.Constant(domain, self.E_value)
         self.nu = fem.Constant(domain, self.nu_value)
-        return stress(eps, self.E, self.nu), NoHooks()
+        return Material(stress(eps, self.E, self.nu), parameters={"E": self.E_value, "nu": self.nu_value})

@@ -1,6 +1,6 @@
 """Virtual multidimensional internal bonds (VMIB): stress as a sphere integral over bond directions.
 
-Paper eqs. (1)-(3), in the form of DESIGN.md §3. For a bond direction ξ and small strain ε:
+Paper eqs. (1)-(3), in the form of docs/design.md §3. For a bond direction ξ and small strain ε:
 
     ε_n = ξ·ε·ξ                       normal bond strain
     γ   = ε·ξ − ε_n ξ                 shear strain vector (|γ|² = ξ·εᵀε·ξ − ε_n²)
@@ -27,8 +27,10 @@ import ufl
 from dolfinx import fem
 
 from rockfrac_fx import compat
+from rockfrac_fx.materials.base import Material
 from rockfrac_fx.sphere import SphereRule
-from rockfrac_fx.stepping import NoHooks, within_limit
+from rockfrac_fx.state import State
+from rockfrac_fx.stepping import within_limit
 from rockfrac_fx.validate import ParameterError, check_finite_range
 
 
@@ -98,7 +100,7 @@ def stretches(eps, rule: SphereRule, eps_t, eps_c, n) -> ufl.core.expr.Expr:
 
 
 def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, linear: bool = False,
-           acting=None):
+           acting=None, loading_ties: bool = False):
     """VMIB stress for the UFL strain `eps`.
 
     history: UFL vector of κ_max per direction (None: reversible, f from the current strain).
@@ -106,6 +108,11 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
     acting:  strain the bond forces act on, with f still evaluated at `eps` (default `eps`):
              stress(ε(u), acting=ε(δu)) is the secant operator, linear in δu and positive definite
              for ν < 0.25 — the robust fallback when the consistent tangent is too indefinite.
+    loading_ties: where a bond's stretch ties its history (q = q_max, every loading bond of a committed
+             state) differentiate along continued loading instead of unloading. The values are the
+             same; the tangent at a committed state becomes the one of continued loading (what
+             dissipation control linearises) instead of the secant (what keeps Newton from a
+             homogeneous softening state on the homogeneous branch under load control).
     """
     k, r = bond_stiffness(E, nu)
     sigma = 0
@@ -119,9 +126,28 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
             continue
         q = bond_exponent(eps_n, gamma, eps_t, eps_c, n)
         if history is not None:
-            q = ufl.max_value(q, history[i] ** n)
+            q_max = history[i] ** n
+            q = ufl.conditional(ufl.ge(q, q_max), q, q_max) if loading_ties else ufl.max_value(q, q_max)
         sigma = sigma + float(w) * (f_min + (1 - f_min) * ufl.exp(-c * q)) * bond
     return sigma
+
+
+def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None):
+    """Energy density [J/m³] the bonds dissipate from their history κ_max to the trial state at `eps`:
+
+        Σ_i w_i ψ_i(ε) (f_r(κ_max,i) − f_r(max(κ_i, κ_max,i))),   ψ = ½ (k ε_n² + r |γ|²),
+
+    the energy a bond's integrity drop releases, with ψ at the end of the step (for a monotonic step
+    an upper bound of ∫ ψ (−df)). Zero where no bond passes its history."""
+    k, r = bond_stiffness(E, nu)
+    total = 0
+    for i, (xi, w) in enumerate(zip(rule.directions, rule.weights, strict=True)):
+        eps_n, gamma = bond_kinematics(eps, xi)
+        q_old = history[i] ** n
+        q = ufl.max_value(bond_exponent(eps_n, gamma, eps_t, eps_c, n), q_old)
+        psi = 0.5 * (k * eps_n**2 + r * ufl.dot(gamma, gamma))
+        total = total + float(w) * psi * (1 - f_min) * (ufl.exp(-c * q_old) - ufl.exp(-c * q))
+    return total
 
 
 def integrity(kappa_max: np.ndarray, rule: SphereRule, c: float, n: float) -> np.ndarray:
@@ -170,7 +196,15 @@ class VMIB:
         names = ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")
         return {name: fem.Constant(domain, float(getattr(p, name))) for name in names}
 
-    def build(self, domain, eps):
+    def summary(self) -> dict:
+        """The law's parameters as numbers (summary.json; restarts compare them)."""
+        p = self.params
+        names = ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")
+        return {name: float(getattr(p, name)) for name in names} | {"rule": self.rule.name}
+
+    def build(self, domain, eps, cut_mask=None) -> Material:
+        """The VMIB material of `domain` (rockfrac_fx.materials.base). cut_mask is not used: a cut
+        cell's bonds keep their history, the element partition scales its bulk."""
         self.domain = domain
         self.const = k = self.constants(domain)
         if self.weak_zone is not None:
@@ -190,16 +224,27 @@ class VMIB:
                 kappa = (np.log(1e12) / self.params.c) ** (1 / self.params.n)
                 self.kappa_max.x.array.reshape(-1, self.rule.num_directions)[broken] = kappa
         sigma = stress(eps, self.rule, **k, history=history)
-        self.secant = lambda deps: stress(eps, self.rule, **k, history=history, acting=deps)
+
+        def secant(deps):
+            return stress(eps, self.rule, **k, history=history, acting=deps)
+
         if not self.irreversible:
-            return sigma, NoHooks()
+            return Material(sigma, secant=secant, parameters=self.summary())
         self.history = BondHistory(self, domain, eps)
         self.history.update_integrity()
-        return sigma, self.history
+        return Material(sigma, hooks=self.history, state=self.history, secant=secant,
+                        loading_stress=stress(eps, self.rule, **k, history=history, loading_ties=True),
+                        output=self.history.integrity, damage=lambda: 1.0 - self.history.integrity.x.array,
+                        cut_candidates=self.history.cut_candidates,
+                        dissipation=dissipation(eps, self.rule, **k, history=history),
+                        parameters=self.summary())
 
 
 class BondHistory:
-    """Step hooks of the VMIB law: bound the bonds newly past the peak, then keep κ_max per direction."""
+    """Step hooks of the VMIB law: bound the bonds newly past the peak, then keep κ_max per direction.
+    Stateful: κ_max (one row of directions per cell)."""
+
+    key = "law"
 
     def __init__(self, law: VMIB, domain, eps):
         self.law = law
@@ -278,5 +323,10 @@ class BondHistory:
     def post_step(self) -> int:
         return 0
 
-    def restore(self) -> None:
-        pass
+    def state(self) -> State:
+        return State(cells={"kappa_max": self.law.kappa_max.x.array.reshape(-1, self.m)})
+
+    def restore_state(self, state: State) -> None:
+        self.law.kappa_max.x.array[:] = state.cells["kappa_max"].reshape(-1)
+        self.law.kappa_max.x.scatter_forward()
+        self.update_integrity()

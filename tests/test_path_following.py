@@ -1,0 +1,147 @@
+"""Dissipation-controlled path following (rockfrac_fx.path) on the bar with a weak layer, whose response
+snaps back: the traced curve against the closed form of the material-point driver, the dissipated
+energy against the layer's and the rest's, displacement control at the turning point, serial = 2
+ranks, and the bordered solver's constraint derivative against finite differences."""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from cases import weak_layer_bar as bar
+from rockfrac_fx import compat
+
+BAR = ["--layers", "10", "--rule", "lebedev-14", "--steps", "50"]
+
+
+def history(out: Path) -> list[dict]:
+    with open(out / "history.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def column(rows: list[dict], name: str) -> np.ndarray:
+    return np.array([float(r[name]) for r in rows])
+
+
+@pytest.fixture(scope="module")
+def traced(module_tmp):
+    out = Path(module_tmp) / "bar_dissipation"
+    assert bar.main([*BAR, "--out", str(out)]) == 0
+    MPI.COMM_WORLD.barrier()
+    return out, history(out), json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def closed_form():
+    return bar.reference(bar.parser().parse_args(BAR))
+
+
+def test_traced_points_lie_on_the_closed_form_through_the_snap_back(traced, closed_form):
+    """Every converged state (u, F) lies within 1 % of the closed-form curve (distance in units of the
+    peak's u and F: the FE bar is exact for uniaxial strain, the curve's sampling and Newton's
+    tolerance are far below), the path passes the turning point (the displacement falls over steps
+    under dissipation control: the branch load control cannot follow) and the run ends separated,
+    with the reaction below 1 % of its peak and no step forced through."""
+    out, rows, summary = traced
+    u, force = column(rows, "displacement"), column(rows, "force")
+    distances = [closed_form.distance(a, b) for a, b in zip(u, force, strict=True)]
+    assert max(distances) < 0.01, max(distances)
+    k = int(np.argmax(force))
+    falling = np.diff(u[k:]) < 0
+    assert falling.sum() >= 5                          # steps on the branch where u decreases
+    assert u[k:].min() < 0.5 * u[k]                    # ... far down it
+    assert "dissipation" in {r["control"] for r in rows[k:]}
+    assert summary["end"] == "separated" and summary["completed"] and not summary["unstable_steps"]
+    assert force[-1] < 0.01 * force.max()
+
+
+def test_dissipated_energy_is_the_layer_and_rest_energy(traced, closed_form):
+    """The accumulated dissipation (Σ of the steps' ½(R₀λ − λ₀R)) equals the closed form's
+    A (h D_w + (L − h) D_r) at the last state within 2 % (the trapezoidal work of each step; measured
+    0.3 %), and it grows monotonically: every step dissipates, none restores energy."""
+    _, rows, _ = traced
+    total = column(rows, "dissipation_total")
+    expected = closed_form.dissipation_at(float(rows[-1]["force"]))
+    assert total[-1] == pytest.approx(expected, rel=0.02)
+    assert np.all(column(rows, "dissipation_step") >= -1e-9 * total[-1])
+
+
+def test_displacement_control_stops_or_jumps_at_the_turning_point(module_tmp, closed_form):
+    """Load control on the same bar cannot pass the peak on the curve: either it stops, or it gets
+    through only by a step flagged unstable (explicit breaking or a secant jump), and the state after
+    that step is off the closed-form curve by more than 5 % (it jumped across the snap-back) or the
+    run never passes the peak."""
+    out = Path(module_tmp) / "bar_displacement"
+    code = bar.main([*BAR, "--control", "displacement", "--out", str(out)])
+    MPI.COMM_WORLD.barrier()
+    summary = json.loads((out / "summary.json").read_text())
+    rows = history(out)
+    assert code == 3 or summary["unstable_steps"]
+    u, force = column(rows, "displacement"), column(rows, "force")
+    assert np.all(np.diff(u) >= 0)                     # load control never walks back down the branch
+    for step in summary["unstable_steps"]:             # the state a forced step reached: off the curve
+        assert closed_form.distance(u[step - 1], force[step - 1]) > 0.05
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size == 1, reason="compares COMM_WORLD with COMM_SELF: needs ranks")
+def test_parallel_path_equals_serial(comm):
+    """The bar on all ranks and on one (COMM_SELF, in the same process) with Δτ not adapted to the
+    Newton iterations (an iteration count can differ by one between runs whose residuals differ at
+    round-off, and then so would the steps): the same steps and modes, the reactions and the
+    dissipation equal to 1e-6 of the peak and of the total (LU on both; Newton's rtol 1e-9 amplified
+    by the softening layer's conditioning)."""
+    from dataclasses import replace
+
+    from rockfrac_fx.cli import stepper_options
+    from rockfrac_fx.stepping import LoadStepper
+
+    args = bar.parser().parse_args([*BAR, "--out", "unused"])
+    runs = []
+    for c in (comm, MPI.COMM_SELF):
+        scene = bar.build(args, c)
+        rows = []
+        options = replace(stepper_options(args, path=True), adapt=False)
+        LoadStepper(scene, options, on_step=lambda r, s=scene, out=rows: out.append(
+            (r.control, r.fraction, s.reactions()[0], r.dissipation_total))).run(max_steps=60)
+        runs.append(rows)
+    parallel, serial = runs
+    assert [r[0] for r in parallel] == [r[0] for r in serial] and "dissipation" in {r[0] for r in serial}
+    peak = max(abs(r[2]) for r in serial)
+    np.testing.assert_allclose([r[2] for r in parallel], [r[2] for r in serial], rtol=0, atol=1e-6 * peak)
+    energy = serial[-1][3]
+    np.testing.assert_allclose([r[3] for r in parallel], [r[3] for r in serial], rtol=0, atol=1e-6 * energy)
+
+
+def test_constraint_gradient_matches_finite_differences(comm):
+    """The dissipation constraint's derivative along an arbitrary direction δu (free dofs) equals the
+    central difference of g (the reaction's derivative ∂F(u; ŵ)/∂u assembled over the driven cells):
+    relative error below 1e-6 at a softening state of the bar (h = 1e-5 |u|: O(h²) and round-off)."""
+    args = bar.parser().parse_args([*BAR, "--out", "unused"])
+    scene = bar.build(args, comm)
+    path = scene.path
+    scene.set_load(0.3)
+    assert scene.solver.solve().converged
+    path.begin(1.0, (path.load.reaction() * 0.9, 0.2))    # any reference state
+    g_u = compat.petsc_vec(scene.u).duplicate()
+    path.constraint.gradient(g_u)
+    x = compat.petsc_vec(scene.u)
+    rng = np.random.default_rng(comm.rank)
+    delta = x.duplicate()
+    with delta.localForm() as local:
+        local.array[:] = rng.uniform(-1, 1, local.array.size)
+    with delta.localForm() as local:
+        local.array[compat.dirichlet_dofs(scene.boundary.bcs)] = 0.0
+    step = 1e-5 * x.norm() / delta.norm()
+    x0 = x.copy()
+    values = []
+    for sign in (1, -1):
+        x0.copy(x)
+        x.axpy(sign * step, delta)
+        scene.u.x.scatter_forward()
+        values.append(path.constraint.value(None))
+    fd = (values[0] - values[1]) / (2 * step)
+    exact = g_u.dot(delta)
+    assert fd == pytest.approx(exact, rel=1e-6)
