@@ -9,13 +9,14 @@ OUT     ?= results
 CASES   := two-horizontal-cracks two-inclined-cracks elliptical-crack hydraulic-fractures cylinder prism-crack
 ARGS    ?=
 
-.PHONY: env test test-serial test-mpi demo sneddon lint bench clean help $(CASES)
+.PHONY: env test test-serial test-mpi demo sneddon bar lint bench clean help $(CASES)
 
 help:
 	@echo "make env      set up the DOLFINx 0.9 stack (host, apt, or a Debian 13 root filesystem)"
 	@echo "make test     run the test suite serially and on $(NP) MPI ranks"
 	@echo "make demo     run the default VMIB fracture scene on $(NP) ranks (outputs in $(OUT)/demo)"
 	@echo "make sneddon  pressurised penny crack vs Sneddon (verification, outputs in $(OUT)/sneddon_penny)"
+	@echo "make bar      VMIB bar with a weak layer: a snap-back traced by dissipation control ($(OUT)/weak_layer_bar)"
 	@echo "make <case>  a paper example at the paper's mesh (ARGS=\"--nodes ...\" to change it); cases:"
 	@echo "             $(CASES)"
 	@echo "make bench    run the benchmarks (results in bench/results and docs/)"
@@ -38,6 +39,9 @@ demo: env
 sneddon: env
 	$(FX) mpirun -n $(NP) python3 cases/sneddon_penny.py --cells 18 --out $(OUT)/sneddon_penny
 
+bar: env
+	$(FX) mpirun -n $(NP) python3 cases/weak_layer_bar.py --out $(OUT)/weak_layer_bar $(ARGS)
+
 two-horizontal-cracks two-inclined-cracks elliptical-crack hydraulic-fractures: env
 	$(FX) mpirun -n $(NP) python3 cases/$(subst -,_,$@).py --out $(OUT)/$(subst -,_,$@) $(ARGS)
 
@@ -55,6 +59,7 @@ bench: env
 	$(FX) python3 bench/sneddon_refinement.py
 	$(FX) python3 bench/demo_tradeoffs.py
 	$(FX) python3 bench/hydraulic_controls.py
+	$(FX) python3 bench/path_following.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache .ruff_cache

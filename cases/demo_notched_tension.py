@@ -18,7 +18,7 @@ import sys
 from mpi4py import MPI
 
 from meshes.box import box_mesh
-from rockfrac_fx.case import add_path_arguments, add_vmib_cut_argument, case_parser, run_case, vmib_law
+from rockfrac_fx.case import add_path_arguments, add_vmib_arguments, case_parser, run_case, vmib_law
 from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.epm.flaws import rectangle
@@ -41,7 +41,7 @@ def parser() -> argparse.ArgumentParser:
     checked(p, "--max-strain", type=float, default=3.0,
             check=lambda v: check_finite_range("max-strain", v, low=0.0, high=MAX_STRAIN, low_open=True),
             help=f"final mean strain in units of ε_t, in (0, {MAX_STRAIN:g}]")
-    add_vmib_cut_argument(p)
+    add_vmib_arguments(p, paper_band=LZ / 12)
     add_path_arguments(p)
     return p
 

@@ -49,7 +49,7 @@ from cases.cube_compression import (
 from rockfrac_fx.case import (
     add_contact_arguments,
     add_path_arguments,
-    add_vmib_cut_argument,
+    add_vmib_arguments,
     case_parser,
     run_case,
 )
@@ -92,22 +92,13 @@ def parser() -> argparse.ArgumentParser:
             check=lambda v: check_finite_range("angle", v, low=10.0, high=80.0),
             help="inclination from horizontal [deg], in [10, 80]")
     add_contact_arguments(p)
-    add_vmib_cut_argument(p)
+    add_vmib_arguments(p, paper_band=L / 31)
     add_path_arguments(p)
     return p
 
 
-def check(args: argparse.Namespace) -> None:
-    """The option checks of the parser, for a namespace built otherwise."""
-    check_finite_range("increment", args.increment, low=0.0, high=1.0, low_open=True)
-    check_finite_range("a", args.a, low=0.0, high=MAX_SEMI_AXIS, low_open=True)
-    check_finite_range("b", args.b, low=0.0, high=MAX_SEMI_AXIS, low_open=True)
-    check_finite_range("angle", args.angle, low=10.0, high=80.0)
-
-
 def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
-    """The scene of the checked options."""
-    check(args)
+    """The scene of the options (as `parser()` checks them)."""
     flaw = inclined_ellipse(args.nodes, args.a, args.b, args.angle)
     return compression_scene(args, [flaw], "elliptical_crack", comm)
 

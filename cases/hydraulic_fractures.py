@@ -42,14 +42,14 @@ from rockfrac_fx import compat
 from rockfrac_fx.case import (
     Curve,
     add_contact_arguments,
-    add_vmib_cut_argument,
+    add_vmib_arguments,
     case_parser,
     contact,
     damaged_cells,
     run_case,
     vmib_law,
 )
-from rockfrac_fx.cli import after_parse, checked, solver_options
+from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.epm.flaws import disc
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import Face, Fixed
@@ -95,8 +95,8 @@ def parser() -> argparse.ArgumentParser:
             help="with --control volume: fluid volume injected per step into all fractures together [m³], "
                  f"in (0, 1]; unset: {VOLUME_STEP:g}")
     add_contact_arguments(p)
-    add_vmib_cut_argument(p)
-    after_parse(p, check_control)
+    add_vmib_arguments(p, paper_band=LY / 43)
+    p.after_parse(check_control)
     return p
 
 

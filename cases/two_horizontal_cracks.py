@@ -27,7 +27,7 @@ from meshes.box import box_mesh, grid_spacing, mid_layer
 from rockfrac_fx.case import (
     add_contact_arguments,
     add_path_arguments,
-    add_vmib_cut_argument,
+    add_vmib_arguments,
     case_parser,
     contact,
     run_case,
@@ -86,7 +86,7 @@ def parser() -> argparse.ArgumentParser:
             check=lambda v: check_finite_range("spacing", v, low=0.0, high=0.5, low_open=True),
             help="vertical distance between the crack planes [m], in (0, 0.5]")
     add_contact_arguments(p)
-    add_vmib_cut_argument(p)
+    add_vmib_arguments(p, paper_band=L / 33)
     add_path_arguments(p)
     return p
 

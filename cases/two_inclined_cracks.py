@@ -55,7 +55,7 @@ from cases.cube_compression import (
 from rockfrac_fx.case import (
     add_contact_arguments,
     add_path_arguments,
-    add_vmib_cut_argument,
+    add_vmib_arguments,
     case_parser,
     run_case,
 )
@@ -135,22 +135,13 @@ def parser() -> argparse.ArgumentParser:
                  "(DZ + flaw-length·sin(angle) > 0), both half a cell inside the cube, and flaws that "
                  "overlap along the dip at least a cell apart")
     add_contact_arguments(p)
-    add_vmib_cut_argument(p)
+    add_vmib_arguments(p, paper_band=L / 25)
     add_path_arguments(p)
     return p
 
 
-def check(args: argparse.Namespace) -> None:
-    """The option checks of the parser, for a namespace built otherwise."""
-    check_finite_range("increment", args.increment, low=0.0, high=1.0, low_open=True)
-    check_finite_range("flaw-length", args.flaw_length, low=0.0, high=MAX_FLAW_LENGTH, low_open=True)
-    check_finite_range("angle", args.angle, low=10.0, high=80.0)
-    check_bridge(args.bridge)
-
-
 def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
-    """The scene of the checked options."""
-    check(args)
+    """The scene of the options (as `parser()` checks them)."""
     flaws = inclined_flaws(args.nodes, args.flaw_length, args.angle, tuple(args.bridge))
     return compression_scene(args, flaws, "two_inclined_cracks", comm)
 

@@ -53,6 +53,8 @@ def parser() -> argparse.ArgumentParser:
     checked(p, "--max-strain", type=float, default=3.0,
             check=lambda v: check_finite_range("max-strain", v, low=0.0, high=MAX_STRAIN, low_open=True),
             help=f"final mean strain in units of ε_t, in (0, {MAX_STRAIN:g}]")
+    p.add_argument("--fracture-energy", type=float, default=None,
+                   help="crack band: G_f [J/m²], > 0 (docs/design.md §3); default: off, the paper's law")
     add_path_arguments(p)
     return p
 
@@ -67,9 +69,10 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
     n = args.layers
     h = L / n
     k = n // 2
-    domain = box_mesh(comm, (SIDE, SIDE, L), (2, 2, n + 1))
     law = VMIB(VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
-               weak_zone=lambda x: (x[2] > k * h) & (x[2] < (k + 1) * h), weak_factor=args.weak_factor)
+               weak_zone=lambda x: (x[2] > k * h) & (x[2] < (k + 1) * h), weak_factor=args.weak_factor,
+               fracture_energy=args.fracture_energy)       # checks its options before the mesh
+    domain = box_mesh(comm, (SIDE, SIDE, L), (2, 2, n + 1))
     lateral = [Fixed(Face(f"{axis}{end}"), (i,)) for i, axis in enumerate("xy") for end in ("min", "max")]
     total = args.max_strain * VMIBParameters().eps_t * L
     return Scene(domain, law, fixed=[*lateral, Fixed(Face("zmin"), (2,))],

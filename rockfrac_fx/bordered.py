@@ -259,7 +259,8 @@ class DissipationConstraint:
     def determines(self, derivative: float, g_mu: float) -> bool:
         """dg/dμ along the path over ∂g/∂μ is 1 − (tangent/secant stiffness of the path): in an elastic
         state (no bond loading on, every one unloaded or intact) it vanishes and no dissipation can be
-        prescribed; below ELASTIC_SHARE the state counts as elastic."""
+        prescribed; below ELASTIC_SHARE in magnitude the state counts as elastic. (Negative is no
+        objection: past a snap-back's turning point the dissipation grows as the load falls.)"""
         return abs(derivative) >= ELASTIC_SHARE * abs(g_mu)
 
 

@@ -22,12 +22,12 @@ import numpy as np
 from dolfinx import fem
 
 from rockfrac_fx import compat
-from rockfrac_fx.cli import add_common_arguments, checked, stepper_options
+from rockfrac_fx.cli import Parser, add_common_arguments, checked, stepper_options
 from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.heterogeneity import weibull_field
 from rockfrac_fx.loading import bounding_box
 from rockfrac_fx.materials.damage import Damage, DamageParameters
-from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
+from rockfrac_fx.materials.vmib import VMIB, VMIBParameters, separation_energy
 from rockfrac_fx.output import gather_cells, plot_curve, render_cells, render_cracks
 from rockfrac_fx.run import Run, log0
 from rockfrac_fx.scene import Scene
@@ -45,10 +45,9 @@ def check_nodes(values: list[int]) -> list[int]:
 
 
 def case_parser(doc: str, out: str, steps: int, rule: str | None = "bazant-oh-21",
-                nodes: tuple[int, int, int] | None = None) -> argparse.ArgumentParser:
+                nodes: tuple[int, int, int] | None = None) -> Parser:
     """The common options (rockfrac_fx.cli) and, for box meshes, `--nodes nx ny nz` (paper's default)."""
-    p = argparse.ArgumentParser(description=doc.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = Parser(description=doc.split("\n\n")[0])
     add_common_arguments(p, out=out, rule=rule, steps=steps)
     if nodes is not None:
         checked(p, "--nodes", type=int, nargs=3, default=list(nodes), check=check_nodes,
@@ -84,21 +83,39 @@ def add_contact_arguments(p: argparse.ArgumentParser, residual_bulk: float = Con
                  "only contact), larger keeps Newton converging when many cut cells cluster")
 
 
-def add_vmib_cut_argument(p: argparse.ArgumentParser) -> None:
-    """`--cut-integrity`: when a VMIB cell becomes crack (rockfrac_fx.materials.vmib.VMIB)."""
-    checked(p, "--cut-integrity", type=float, default=0.01,
-            check=lambda v: check_finite_range("cut-integrity", v, low=0.0, high=1.0, low_open=True,
-                                               high_open=True),
-            help="cut a VMIB cell once its worst bond's integrity falls to this, in (0, 1): 0.01 fully "
-                 "softened; exp(-1/n) (0.7788 for n = 4) at the bond's peak: the crack takes over before "
-                 "the cell softens, robust where softening cells stall Newton")
+PAPER = "paper"
+
+
+def add_vmib_arguments(p: Parser, paper_band: float) -> None:
+    """`--cut-integrity` (when a VMIB cell becomes crack) and `--fracture-energy` (the crack band: a
+    number [J/m²], or `paper`: the energy per unit crack area the paper's law dissipates in a band one
+    cell of the paper's mesh wide, `paper_band` [m] across the expected crack). The law checks both
+    (VMIB, built by `vmib_law` once the command line is parsed, before any mesh)."""
+    p.add_argument("--cut-integrity", type=float, default=0.01,
+                   help="cut a VMIB cell once its worst bond's integrity falls to this, in (0, 1): 0.01 "
+                        "fully softened; exp(-1/n) (0.7788 for n = 4) at the bond's peak: the crack takes "
+                        "over before the cell softens, robust where softening cells stall Newton")
+    p.add_argument("--fracture-energy", type=lambda v: v if v.strip().lower() == PAPER else float(v),
+                   default=None,
+                   help="crack band: the energy G_f [J/m²] a crack dissipates per unit area on any mesh "
+                        "(each cell's bonds soften past their peak over a strain stretched by its size; "
+                        f"docs/design.md §3), or {PAPER}: what the paper's law dissipates on the paper's "
+                        f"mesh ({paper_band:.4g} m across the crack); default: off, the paper's law")
+
+    def resolve(args: argparse.Namespace) -> None:
+        if args.fracture_energy == PAPER:
+            q = VMIBParameters()
+            args.fracture_energy = separation_energy(q.E, q.nu, q.eps_t, q.c, q.n) * paper_band
+        vmib_law(args)
+
+    p.after_parse(resolve)
 
 
 def vmib_law(args: argparse.Namespace, params: VMIBParameters | None = None) -> VMIB:
     """The VMIB law of a case: `params` (default: the paper's Table 1 rock) with the options --rule,
-    --max-new-broken and --cut-integrity."""
+    --max-new-broken, --cut-integrity and --fracture-energy."""
     return VMIB(params or VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
-                cut_integrity=args.cut_integrity)
+                cut_integrity=args.cut_integrity, fracture_energy=args.fracture_energy)
 
 
 def damage_law(domain, args: argparse.Namespace, **uniform) -> Damage:

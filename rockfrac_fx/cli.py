@@ -4,11 +4,11 @@ Each option trades speed for accuracy or robustness; its help says how. Values a
 command line is parsed, before any mesh is built (rockfrac_fx.validate): a bad one exits with code 2 and a
 one-line message naming the option, the value and the allowed range (`validate.run_cli`).
 
-`add_common_arguments` also makes the parser strict (`strict`): no abbreviated options, and argparse's
-own errors (unknown options, a value that does not parse) raise instead of printing the usage, so they
-too reach the user as one line. Options added with `checked` run their check as soon as they are parsed;
-checks that involve several options (`after_parse`: e.g. --checkpoint-every at most --steps) run once
-the whole command line is parsed, still before any mesh is built.
+Command lines are parsed by `Parser`: no abbreviated options, and argparse's own errors (unknown
+options, a value that does not parse) raise instead of printing the usage, so they too reach the user
+as one line. Options added with `checked` run their check as soon as they are parsed; checks that
+involve several options (`Parser.after_parse`: e.g. --checkpoint-every at most --steps) run once the
+whole command line is parsed, still before any mesh is built.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.stepping import StepperOptions
 from rockfrac_fx.validate import (
     ParameterError,
-    check_choice,
     check_finite_range,
     check_int_range,
     check_output_dir,
@@ -40,14 +39,31 @@ MAX_STEPS = 10**6
 _NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
 
-def strict(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """No abbreviated long options (`--step` is not `--steps`); parse errors raise argparse.ArgumentError
-    (run_cli prints one line, exit 2) instead of printing the usage; negative numbers in any float
-    notation are values, not options (the parser must not define options like -1). Returns p."""
-    p.allow_abbrev = False
-    p.exit_on_error = False
-    p._negative_number_matcher = _NEGATIVE_NUMBER
-    return p
+class Parser(argparse.ArgumentParser):
+    """An argparse parser for the project's command lines: no abbreviated long options (`--step` is not
+    `--steps`); parse errors raise argparse.ArgumentError (run_cli prints one line, exit 2) instead of
+    printing the usage; negative numbers in any float notation are values, not options (the parser must
+    not define options like -1); and checks that involve several options (`after_parse`) run once the
+    whole command line is parsed, still before any mesh is built. Everything argparse needs changed
+    for that is here."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        super().__init__(*args, allow_abbrev=False, exit_on_error=False, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER     # argparse's own hook for what looks negative
+        self._after_parse: list[Callable[[argparse.Namespace], None]] = []
+
+    def after_parse(self, check: Callable[[argparse.Namespace], None]) -> None:
+        """Run `check(args)` at the end of every parse, once all options (and their defaults) are in
+        `args`: for a rule that involves several options. It raises ParameterError like the per-option
+        checks (run_cli: one line, exit 2). Checks run in the order they were added."""
+        self._after_parse.append(check)
+
+    def parse_known_args(self, args=None, namespace=None):
+        namespace, extras = super().parse_known_args(args, namespace)
+        for check in self._after_parse:
+            check(namespace)
+        return namespace, extras
 
 
 class Checked(argparse.Action):
@@ -71,28 +87,11 @@ def checked(p: argparse.ArgumentParser | argparse._ArgumentGroup, *flags: str,
     return p.add_argument(*flags, action=Checked, check=check, **kwargs)
 
 
-def after_parse(p: argparse.ArgumentParser, check: Callable[[argparse.Namespace], None]) -> None:
-    """Run `check(args)` at the end of every p.parse_args / p.parse_known_args, once all options (and
-    their defaults) are in `args`: for a rule that involves several options. It raises ParameterError
-    like the per-option checks (run_cli: one line, exit 2). Checks run in the order they were added."""
-    checks = p.__dict__.get("_after_parse")
-    if checks is None:
-        checks = p._after_parse = []
-        parse = p.parse_known_args        # the class's method, bound to p
-
-        def parse_known_args(args=None, namespace=None):
-            namespace, extras = parse(args, namespace)
-            for c in checks:
-                c(namespace)
-            return namespace, extras
-
-        p.parse_known_args = parse_known_args     # parse_args calls self.parse_known_args
-    checks.append(check)
-
-
 def check_common(args: argparse.Namespace) -> None:
-    """The common options' rules across options: a checkpoint interval that is reached, and a restart
-    that does not overwrite another run's outputs."""
+    """The common options' rules across options: a checkpoint interval that is reached, a restart that
+    does not overwrite another run's outputs, and the solver settings (SolverOptions validates them:
+    the one place their rules live)."""
+    solver_options(args)
     check_int_range("checkpoint-every", args.checkpoint_every, 0, args.steps,
                     hint=f" (steps = {args.steps}: a larger K never writes a checkpoint)")
     check_restart_target("out", args.out, args.restart)
@@ -112,9 +111,7 @@ def check_restart(value: str) -> str:
     return value
 
 
-def add_common_arguments(p: argparse.ArgumentParser, out: str, rule: str | None = "bazant-oh-21",
-                         steps: int = 100) -> None:
-    strict(p)
+def add_common_arguments(p: Parser, out: str, rule: str | None = "bazant-oh-21", steps: int = 100) -> None:
     checked(p, "--out", default=out, check=lambda v: check_output_dir("out", v),
             help="output directory (created if missing)")
     if rule is not None:
@@ -132,15 +129,14 @@ def add_common_arguments(p: argparse.ArgumentParser, out: str, rule: str | None 
             check=lambda v: check_int_range("max-new-broken", v, low=0),
             help="cells allowed to break in one step before the step is cut back, in [0, inf) (default: no "
                  "bound)")
-    checked(p, "--linear-solver", default="lu",
-            check=lambda v: check_choice("linear-solver", v, LINEAR_SOLVERS),
-            help=f"one of {', '.join(LINEAR_SOLVERS)} (lu: robust, small meshes; gmres: large meshes, "
-                 "indefinite tangents; cg: pre-peak only)")
-    checked(p, "--line-search", default="bt",
-            check=lambda v: check_choice("line-search", v, LINE_SEARCHES),
-            help=f"Newton line search, one of {', '.join(LINE_SEARCHES)} (bt: backtracking on the residual "
-                 "norm; cp: critical point of the residual along the step, can leave a stalled backtracking "
-                 "at softening states; l2: minimises the residual norm along the step; basic: full steps)")
+    p.add_argument("--linear-solver", default="lu",
+                   help=f"one of {', '.join(LINEAR_SOLVERS)} (lu: robust, small meshes; gmres: large meshes, "
+                        "indefinite tangents; cg: pre-peak only)")
+    p.add_argument("--line-search", default="bt",
+                   help=f"Newton line search, one of {', '.join(LINE_SEARCHES)} (bt: backtracking on the "
+                        "residual norm; cp: critical point of the residual along the step, can leave a "
+                        "stalled backtracking at softening states; l2: minimises the residual norm along the "
+                        "step; basic: full steps)")
     checked(p, "--rtol", type=float, default=1e-9,
             check=lambda v: check_finite_range("rtol", v, low=1e-14, high=1e-2),
             help="Newton relative residual tolerance, in [1e-14, 1e-2]")
@@ -155,12 +151,19 @@ def add_common_arguments(p: argparse.ArgumentParser, out: str, rule: str | None 
             help="resume from the checkpoint of this previous run's output directory (same options; "
                  "pass the same --out to keep appending to its history.csv; another --out must be new or "
                  "empty: a restart never overwrites another run's history.csv and summary.json)")
-    after_parse(p, check_common)
+    p.after_parse(check_common)
 
 
 def solver_options(args: argparse.Namespace) -> SolverOptions:
-    return SolverOptions(linear_solver=args.linear_solver, rtol=args.rtol, max_iterations=args.max_newton,
-                         line_search=args.line_search)
+    """The SolverOptions of the common options (they validate the values; an error names the option)."""
+    try:
+        return SolverOptions(linear_solver=args.linear_solver, rtol=args.rtol, max_iterations=args.max_newton,
+                             line_search=args.line_search)
+    except ParameterError as error:
+        message = str(error)
+        for field, option in (("linear_solver", "linear-solver"), ("line_search", "line-search")):
+            message = message.replace(f"{field} = ", f"{option} = ")
+        raise ParameterError(message) from None
 
 
 def stepper_options(args: argparse.Namespace, path: bool = False) -> StepperOptions:

@@ -9,7 +9,13 @@ Paths (the controlled scalar s goes from 0 to --max-strain in --steps equal incr
 
 - uniaxial-strain: ε = s e_x⊗e_x; reports σ_xx;
 - uniaxial-stress: ε_xx = s, every other stress component zero (Newton on the consistent tangent);
-- shear: engineering shear γ_xy = s (ε_xy = s/2), other strains zero; reports σ_xy.
+- shear: engineering shear γ_xy = s (ε_xy = s/2), other strains zero; reports σ_xy;
+- triaxial-tension: ε = s I (every VMIB bond stretches alike, none shears); reports σ_xx.
+
+Every point also reports `dissipated_energy` [J/m³]: the work ∫σ:dε done so far (trapezoidal) minus the
+energy ½ σ:ε the point would return unloading along its secant. With `--fracture-energy G_f` and
+`--element-size h` the VMIB bonds' post-peak branch is stretched as in a cell h across (the crack band
+of rockfrac_fx.materials.vmib): to full separation under triaxial tension the point dissipates G_f / h.
 """
 
 from __future__ import annotations
@@ -25,14 +31,15 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from rockfrac_fx import compat
-from rockfrac_fx.cli import check_rule, strict
+from rockfrac_fx.cli import Parser, check_rule
 from rockfrac_fx.materials import damage, vmib
 from rockfrac_fx.sphere import get_rule, rule_table
 from rockfrac_fx.validate import ParameterError, check_choice, check_finite_range, check_int_range, run_cli
 
-PATHS = ("uniaxial-strain", "uniaxial-stress", "shear")
+PATHS = ("uniaxial-strain", "uniaxial-stress", "shear", "triaxial-tension")
 # (i, j) of the reported component and of the controlled strain
-_CONTROLLED = {"uniaxial-strain": (0, 0), "uniaxial-stress": (0, 0), "shear": (0, 1)}
+_CONTROLLED = {"uniaxial-strain": (0, 0), "uniaxial-stress": (0, 0), "shear": (0, 1),
+               "triaxial-tension": (0, 0)}
 _VOIGT = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
 
 
@@ -97,14 +104,30 @@ class PointLaw:
 
 
 def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool = True,
-               linear: bool = False) -> PointLaw:
-    """The VMIB law at a point; the state is κ_max per direction (as in the scenes)."""
+               linear: bool = False, fracture_energy: float | None = None,
+               element_size: float | None = None) -> PointLaw:
+    """The VMIB law at a point; the state is κ_max per direction (as in the scenes). With a fracture
+    energy [J/m²] and an element size [m], the crack band's stretch of a cell that size in every
+    direction (refused where the stretch would fall below 1)."""
     params.check()
     rule = get_rule(rule_name)
     constants = {k: getattr(params, k) for k in ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")}
+    stretch = None
+    if fracture_energy is not None:
+        check_finite_range("element-size", element_size, low=0.0, low_open=True, hint=" m")
+        check_finite_range("fracture-energy", fracture_energy, low=0.0, low_open=True, hint=" J/m²")
+        beta = float(vmib.crack_band_stretch(fracture_energy, element_size, params.E, params.nu, params.eps_t,
+                                             params.c, params.n))
+        if not beta > 0.0:
+            largest = fracture_energy / vmib.separation_energy(params.E, params.nu, params.eps_t, params.c,
+                                                               params.n, part="pre")
+            raise ParameterError(f"element-size = {element_size:g} m: must be under {largest:.4g} m for "
+                                 f"fracture-energy = {fracture_energy:g} J/m² (a larger cell dissipates "
+                                 "more before its bonds peak)")
+        stretch = ufl.as_vector([beta] * rule.num_directions)
 
     def stress(eps, state, **p):
-        return vmib.stress(eps, rule, **p, history=state, linear=linear)
+        return vmib.stress(eps, rule, **p, history=state, linear=linear, stretch=stretch)
 
     def update(eps, state, **p):
         current = vmib.stretches(eps, rule, p["eps_t"], p["eps_c"], p["n"])
@@ -133,7 +156,8 @@ def damage_point(params: damage.DamageParameters) -> PointLaw:
 MODELS: dict[str, Callable[[argparse.Namespace], PointLaw]] = {
     "vmib": lambda a: vmib_point(
         vmib.VMIBParameters(E=a.E, nu=a.nu, eps_t=a.eps_t, eps_c=a.eps_c, c=a.c, n=a.n, f_min=a.f_min,
-                            allow_high_poisson=a.allow_high_poisson), a.rule, not a.reversible),
+                            allow_high_poisson=a.allow_high_poisson), a.rule, not a.reversible,
+        fracture_energy=a.fracture_energy, element_size=a.element_size),
     "damage": lambda a: damage_point(damage.DamageParameters(
         E=a.E, nu=a.nu, sigma_t=a.sigma_t, sigma_c=a.sigma_c, phi=a.phi, lam=a.lam, D_max=a.d_max,
         tension_onset=a.tension_onset)),
@@ -142,6 +166,8 @@ MODELS: dict[str, Callable[[argparse.Namespace], PointLaw]] = {
 
 def _strain_at(path: str, s: float, free: np.ndarray) -> np.ndarray:
     eps = np.zeros((3, 3))
+    if path == "triaxial-tension":
+        return s * np.eye(3)
     if path == "shear":
         eps[0, 1] = eps[1, 0] = s / 2
         return eps
@@ -197,7 +223,18 @@ def drive(law: PointLaw, path: str, max_strain: float, steps: int) -> dict:
         sig_hist.append(sig.tolist())
     return {"path": path, "strain": strains, "stress": stresses, "strain_tensor": eps_hist,
             "stress_tensor": sig_hist, "peak": peak(np.array(strains), np.array(stresses)),
+            "dissipated_energy": dissipated_energy(np.array(eps_hist), np.array(sig_hist)).tolist(),
             "stopped": stopped}
+
+
+def dissipated_energy(strain: np.ndarray, stress: np.ndarray) -> np.ndarray:
+    """(k,) work ∫σ:dε (trapezoidal) minus ½ σ:ε at each of k (3, 3) tensor states: the energy a
+    secant-unloading point has dissipated [J/m³]."""
+    if len(strain) == 0:
+        return np.zeros(0)
+    increments = np.einsum("kij,kij->k", 0.5 * (stress[1:] + stress[:-1]), np.diff(strain, axis=0))
+    work = np.concatenate([[0.0], np.cumsum(increments)])
+    return work - 0.5 * np.einsum("kij,kij->k", stress, strain)
 
 
 def peak(strain: np.ndarray, stress: np.ndarray) -> dict:
@@ -219,8 +256,8 @@ def peak(strain: np.ndarray, stress: np.ndarray) -> dict:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = strict(argparse.ArgumentParser(prog="python3 -m rockfrac_fx.point",
-                                       description=__doc__.split("\n\n")[0], allow_abbrev=False))
+    p = Parser(prog="python3 -m rockfrac_fx.point", description=__doc__.split("\n\n")[0],
+               formatter_class=argparse.HelpFormatter)
     p.add_argument("--model", default="vmib", help=f"constitutive model: {', '.join(MODELS)}")
     p.add_argument("--path", default="uniaxial-strain", help=f"strain path: {', '.join(PATHS)}")
     p.add_argument("--max-strain", type=float, default=4e-4,
@@ -242,6 +279,11 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("--f-min", type=float, default=d.f_min, help="residual bond integrity in [0, 0.1]")
     v.add_argument("--allow-high-poisson", action="store_true", help="accept nu >= 0.25 (r <= 0)")
     v.add_argument("--reversible", action="store_true", help="no bond history (bonds heal on unloading)")
+    v.add_argument("--fracture-energy", type=float, default=None,
+                   help="crack band: G_f [J/m²] a cell of --element-size dissipates per unit crack area "
+                        "(off: the paper's law)")
+    v.add_argument("--element-size", type=float, default=None,
+                   help="crack band: the cell size h [m] the point stands for (with --fracture-energy)")
     g = p.add_argument_group("damage")
     dd = damage.DamageParameters()
     g.add_argument("--sigma-t", type=float, default=dd.sigma_t, help="tensile strength [Pa]")
@@ -269,6 +311,8 @@ def check_arguments(args: argparse.Namespace) -> None:
     if args.max_strain == 0.0:
         raise ParameterError("max-strain = 0.0: must be non-zero, in [-0.5, 0.5]")
     check_rule(args.rule)
+    if (args.fracture_energy is None) != (args.element_size is None):
+        raise ParameterError("fracture-energy, element-size: give both (the crack band) or neither")
     # E and ν are checked in the range of the model that runs; the other model's check uses its defaults
     mine = {"E": args.E, "nu": args.nu}
     vmib.VMIBParameters(**(mine if args.model == "vmib" else {}), eps_t=args.eps_t, eps_c=args.eps_c,
@@ -298,6 +342,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"# {args.model} {args.path}: strain, stress [Pa]")
             for s, y in zip(result["strain"], result["stress"], strict=True):
                 print(f"{s:.6e} {y:.6e}")
+            print(f"# dissipated energy: {result['dissipated_energy'][-1]:.6e} J/m³")
             print(f"# peak: strain {result['peak']['strain']:.6e}, stress {result['peak']['stress']:.6e}")
     return 0
 

@@ -231,12 +231,15 @@ class _Outcome:
 
 @dataclass
 class _Step:
-    """A converged step: its outcome, cutbacks, whether load control forced its way, the control."""
+    """A converged step: its outcome, cutbacks, whether load control forced its way, the control, and
+    the Newton iterations of its advance (the re-solves after cuts are not counted: a step size says
+    nothing about how hard a cut is to settle)."""
 
     out: _Outcome
     cutbacks: int
     unstable: bool
     mode: str
+    advance_iterations: int
 
 
 class LoadStepper:
@@ -418,9 +421,10 @@ class LoadStepper:
                 pair = p.work() if start is not None else None
                 if pair is not None:
                     out.dissipation = dissipated(start, pair)
+                advance = out.iterations
                 out = out.then(self._settle(mode, pair))
                 if out.ok:
-                    return _Step(out, cutbacks, unstable, mode)
+                    return _Step(out, cutbacks, unstable, mode, advance)
             rollback(p.stateful, saved)
             if by_dissipation and p.path.solver.undetermined:
                 # an elastic state (e.g. unloaded by a cut): it must reload before it dissipates again
@@ -434,10 +438,10 @@ class LoadStepper:
             if mode == LOAD and at_min:
                 return self._recover_or_fail(size, out.why, saved, cutbacks, start)
             if at_min:
-                where = (f"load fraction {self.fraction:.6g} with the smallest Δτ {size:.3g} J"
-                         if by_dissipation else
-                         f"load fraction {self.fraction + size:.6g} with the minimum step {size:.3g}")
-                return f"step {self.step + 1}: no convergence at {where}: {out.why}"
+                # both controls failed at their smallest steps: the last resort of load control
+                self.mode = LOAD
+                return self._recover_or_fail(min(o.min_step, 1.0 - self.fraction), out.why, saved, cutbacks,
+                                             start)
             cutbacks += 1
             if by_dissipation:
                 self.amount = max(size * o.cutback, o.min_dissipation * self.first_amount)
@@ -458,7 +462,7 @@ class LoadStepper:
             if out.ok:
                 out.notes = [f"unstable: {why} at the minimum step; " + "; ".join(rec.notes)] + out.notes[1:]
                 self.log(f"step {self.step + 1}: {out.notes[0]}")
-                return _Step(out, cutbacks, True, LOAD)
+                return _Step(out, cutbacks, True, LOAD, rec.iterations)
             rollback(self.problem.stateful, saved)
         return (f"step {self.step + 1}: no convergence at load fraction {self.fraction + size:.6g} with the "
                 f"minimum step {size:.3g}: {why}; breaking the critical cells and the jump ahead did not "
@@ -501,7 +505,7 @@ class LoadStepper:
                 self._to_dissipation(dissipation, f"the step dissipated {dissipation:.4g} J, {share:.2g} of "
                                                   "its work")
             return
-        factor = min(0.5 ** ((out.iterations - o.optimal_iterations) / 4), 2.0) if o.adapt else 1.0
+        factor = min(0.5 ** ((step.advance_iterations - o.optimal_iterations) / 4), 2.0) if o.adapt else 1.0
         if abs(increment) > o.max_step:     # no larger load steps than load control would take
             factor = min(factor, o.max_step / abs(increment))
         self.amount = max(self.amount * factor, o.min_dissipation * self.first_amount)

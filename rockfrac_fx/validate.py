@@ -2,7 +2,7 @@
 
 Every scene and the material-point driver check all their inputs before any mesh is built. A bad value
 raises `ParameterError`; command-line entry points (`run_cli`) turn it, and argparse's own errors (unknown
-options, unparsable values: see rockfrac_fx.cli.strict), into one line on stderr and exit code 2, printed
+options, unparsable values: see rockfrac_fx.cli.Parser), into one line on stderr and exit code 2, printed
 by rank 0 only under mpirun. Any other exception is a programming error and keeps its traceback.
 """
 
@@ -194,8 +194,8 @@ def bad_input_exit(err: Exception) -> None:
 def run_cli(main: Callable[[], int | None]) -> None:
     """Run a command-line entry point: bad input -> one line on stderr, exit 2, no traceback.
 
-    Bad input is a ParameterError (our checks) or an argparse.ArgumentError (a parser made strict by
-    rockfrac_fx.cli.strict raises instead of printing its usage). The checks run on every rank with the
+    Bad input is a ParameterError (our checks) or an argparse.ArgumentError (a
+    rockfrac_fx.cli.Parser raises it instead of printing its usage). The checks run on every rank with the
     same arguments, so every rank exits 2; only rank 0 prints."""
     try:
         code = main()

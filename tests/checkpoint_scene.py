@@ -9,7 +9,6 @@ ROCKFRAC_TEST_KILL_AFTER_STEP=N rank 0 kills itself with SIGKILL right after the
 is written (a crash, for the test only).
 """
 
-import argparse
 import os
 import signal
 import sys
@@ -19,7 +18,7 @@ from mpi4py import MPI
 
 from meshes.box import box_mesh
 from rockfrac_fx import checkpoint
-from rockfrac_fx.cli import add_common_arguments, solver_options, stepper_options
+from rockfrac_fx.cli import Parser, add_common_arguments, solver_options, stepper_options
 from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.heterogeneity import weibull_field
@@ -33,7 +32,7 @@ SEED, SHAPE = 3, 4.0
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser()
+    p = Parser()
     add_common_arguments(p, out="results/checkpoint_scene", rule=None, steps=10)
     args = p.parse_args(argv)
     P = DamageParameters()

@@ -2,7 +2,8 @@
 same state as an uninterrupted run, serially and on 2 ranks; the killed run's outputs stay readable.
 
 The runs are subprocesses of tests/checkpoint_scene.py (damage + Weibull strength + EPM growth, 10 steps),
-launched directly or with `mpirun -n 2`, so these tests run only in the serial pass."""
+launched directly or with `mpirun -n 2`, so these tests run only in the serial pass; the last test, a law
+the checkpoint module does not know, runs in-process on any number of ranks."""
 
 import csv
 import json
@@ -15,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import ufl
 
-from rockfrac_fx import checkpoint
+from rockfrac_fx import checkpoint, compat
 
 SCRIPT = Path(__file__).with_name("checkpoint_scene.py")
 ROOT = SCRIPT.parents[1]
@@ -123,3 +125,78 @@ def test_restart_with_other_parameters_is_refused(tmp_path):
     assert refused.returncode == 2 and "rtol" in refused.stderr
     missing = launch(1, tmp_path / "other", "--restart", str(tmp_path / "nowhere"))
     assert missing.returncode == 2 and "checkpoint" in missing.stderr
+
+
+class TraceLaw:
+    """Linear elasticity with a history of another name: the largest trace of the strain each cell saw
+    (`peak_volumetric_strain`), a law the checkpoint module has never heard of."""
+
+    name = "trace"
+
+    def build(self, domain, eps, cut_mask=None):
+        from dolfinx import fem
+
+        from rockfrac_fx.materials.base import Material
+        from rockfrac_fx.materials.elastic import stress
+        from rockfrac_fx.state import State
+
+        peak = fem.Function(compat.dg0_space(domain), name="peak_volumetric_strain")
+        trace = fem.Function(peak.function_space)
+        expr = compat.expression(ufl.tr(eps), peak.function_space)
+
+        class History:
+            key = "law"
+
+            def accept(self):
+                return True, ""
+
+            def commit(self):
+                trace.interpolate(expr)
+                np.maximum(peak.x.array, trace.x.array, out=peak.x.array)
+
+            def post_step(self):
+                return 0
+
+            def force(self):
+                return 0
+
+            def state(self):
+                return State(cells={"peak_volumetric_strain": peak.x.array.copy()})
+
+            def restore_state(self, state):
+                peak.x.array[:] = state.cells["peak_volumetric_strain"]
+                peak.x.scatter_forward()
+
+        history = History()
+        self.peak = peak
+        return Material(stress(eps, 30e9, 0.2), hooks=history, state=history)
+
+
+def test_a_new_history_is_checkpointed_without_changing_the_checkpoint(comm, shared_tmp):
+    """A law with a history field under a name the checkpoint never saw: after three steps the state
+    is saved, the history is overwritten, and loading restores it exactly (a copy of the values: no
+    arithmetic), in every cell, with the stepper's and the displacement's state."""
+    from meshes.box import box_mesh
+    from rockfrac_fx.loading import Displacement, Face, Fixed
+    from rockfrac_fx.scene import Scene
+    from rockfrac_fx.stepping import LoadStepper, StepperOptions
+
+    law = TraceLaw()
+    scene = Scene(box_mesh(comm, (1.0, 1.0, 1.0), (3, 3, 4)), law,
+                  [Fixed(Face("zmin"), (2,)), Fixed(Face("xmin"), (0,)), Fixed(Face("ymin"), (1,))],
+                  [Displacement(Face("zmax"), 2, 1e-4)])
+    stepper = LoadStepper(scene, StepperOptions(initial_step=0.25, max_step=0.25))
+    stepper.run(max_steps=3)
+    saved_peak, saved_u = law.peak.x.array.copy(), scene.u.x.array.copy()
+    assert np.all(saved_peak > 0)
+    parts = scene.stateful + [stepper]
+    checkpoint.save(parts, scene.space, Path(shared_tmp) / "ck", {}, step=stepper.step)
+    law.peak.x.array[:] = -1.0
+    scene.u.x.array[:] = 0.0
+    stepper.step, stepper.fraction = 0, 0.0
+    checkpoint.load(parts, scene.space, Path(shared_tmp) / "ck")
+    np.testing.assert_array_equal(law.peak.x.array, saved_peak)
+    np.testing.assert_array_equal(scene.u.x.array, saved_u)
+    assert stepper.step == 3 and stepper.fraction == pytest.approx(0.75, abs=1e-15)
+    arrays = checkpoint.read_arrays(Path(shared_tmp) / "ck")
+    assert "cell.law.peak_volumetric_strain" in arrays

@@ -1,5 +1,7 @@
 """VMIB law: linear limit, symmetry, frame invariance, single-bond peak, tangent, serial = parallel."""
 
+import math
+
 import numpy as np
 import pytest
 from mpi4py import MPI
@@ -216,3 +218,45 @@ def test_cut_candidates_follow_the_cut_integrity(comm, cut_integrity):
 def test_cut_integrity_outside_the_open_unit_interval_is_refused(value):
     with pytest.raises(ParameterError, match="cut_integrity"):
         vmib.VMIB(vmib.VMIBParameters(), get_rule("lebedev-14"), cut_integrity=value)
+
+
+def test_separation_energy_is_the_closed_form_sphere_sum():
+    """Equal triaxial tension stretches every bond alike, so the energy a point dissipates to full
+    separation is the sphere sum of one bond's, 4π k ε_t² Γ(2/n)/(n c^(2/n)) (any rule: Σ w = 4π):
+    the driven point's dissipated energy matches it within 1e-4 (trapezoidal work over 4000 steps; the
+    tail past 6 ε_t holds exp(−c 6⁴) of it: nothing; f_min's residual stiffness stores, dissipates no
+    energy)."""
+    k, _ = vmib.bond_stiffness(PARAMS.E, PARAMS.nu)
+    c, n = PARAMS.c, PARAMS.n
+    expected = 4 * np.pi * k * PARAMS.eps_t**2 * math.gamma(2 / n) / (n * c ** (2 / n))
+    closed = vmib.separation_energy(PARAMS.E, PARAMS.nu, PARAMS.eps_t, c, n)
+    assert closed == pytest.approx(expected, rel=1e-12)
+    out = drive(vmib_point(PARAMS, "lebedev-14"), "triaxial-tension", 6 * PARAMS.eps_t, 4000)
+    assert out["dissipated_energy"][-1] == pytest.approx(expected, rel=1e-4)
+
+
+@pytest.mark.parametrize("size", [0.01, 0.04])
+def test_crack_band_dissipates_the_fracture_energy_per_cell_size(size):
+    """With --fracture-energy G_f and --element-size h a point under triaxial tension dissipates G_f / h
+    to full separation (the definition of the stretch: checked against the driven law, not the
+    formula), for two sizes a factor 4 apart, within 1e-3 (the trapezoidal work of 8000 steps over a
+    branch stretched up to 20×); up to the bond peak the curve is the paper law's, to round-off."""
+    paper_energy = vmib.separation_energy(PARAMS.E, PARAMS.nu, PARAMS.eps_t, PARAMS.c, PARAMS.n)
+    fracture_energy = 2.0 * paper_energy * 0.04
+    band = drive(vmib_point(PARAMS, "lebedev-14", fracture_energy=fracture_energy, element_size=size),
+                 "triaxial-tension", 40 * PARAMS.eps_t, 8000)
+    assert band["dissipated_energy"][-1] * size == pytest.approx(fracture_energy, rel=1e-3)
+    paper = drive(vmib_point(PARAMS, "lebedev-14"), "triaxial-tension", 40 * PARAMS.eps_t, 8000)
+    pre = np.array(band["strain"]) < vmib.peak_stretch(PARAMS.c, PARAMS.n) * PARAMS.eps_t
+    assert pre.sum() > 100
+    np.testing.assert_allclose(np.array(band["stress"])[pre], np.array(paper["stress"])[pre], rtol=1e-12)
+
+
+def test_crack_band_refuses_a_cell_too_coarse_for_the_fracture_energy():
+    """A cell whose pre-peak energy alone exceeds G_f / h cannot dissipate G_f: refused, naming the
+    option and the largest size (G_f over the pre-peak energy density)."""
+    pre = vmib.separation_energy(PARAMS.E, PARAMS.nu, PARAMS.eps_t, PARAMS.c, PARAMS.n, part="pre")
+    fracture_energy = 10.0
+    limit = f"{fracture_energy / pre:.4g}"
+    with pytest.raises(ParameterError, match=rf"element-size = 1 m: must be under {limit} m"):
+        vmib_point(PARAMS, "lebedev-14", fracture_energy=fracture_energy, element_size=1.0)

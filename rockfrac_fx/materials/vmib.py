@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import ufl
 from dolfinx import fem
+from mpi4py import MPI
+from scipy import special
 
 from rockfrac_fx import compat
 from rockfrac_fx.materials.base import Material
@@ -90,6 +92,45 @@ def bond_exponent(eps_n, gamma, eps_t, eps_c, n):
     return normal + shear
 
 
+def separation_integrals(c: float, n: float) -> tuple[float, float]:
+    """(w_pre, w_post) = ∫ x e^(−c xⁿ) dx over [0, κ_pk] and [κ_pk, ∞): a bond's energy to full
+    separation before and after its peak, in units of k ε_b² (closed form: with t = c xⁿ,
+    ∫₀^X x e^(−c xⁿ) dx = c^(−2/n) γ(2/n, c Xⁿ)/n, and c κ_pkⁿ = 1/n)."""
+    total = math.gamma(2 / n) / (n * c ** (2 / n))
+    pre = total * float(special.gammainc(2 / n, 1 / n))
+    return pre, total - pre
+
+
+def bond_integrity(q, c, n, stretch=None):
+    """f = exp(−c q), q = κⁿ (UFL); with a crack-band `stretch` β (≥ 1) the branch past the bond peak
+    κ_pk is stretched along the strain, the bond force k ε_b κ f unchanged up to κ_pk:
+
+        f̃(κ) = (κ̃/κ) exp(−c κ̃ⁿ),   κ̃ = κ_pk + (κ − κ_pk)/β   for κ > κ_pk,
+
+    so the bond's energy to separation is k ε_b² (w_pre + β w_post) (`separation_integrals`). κ is taken
+    from max(q, q_pk)^(1/n) there, whose derivative stays finite where q = 0."""
+    f = ufl.exp(-c * q)
+    if stretch is None:
+        return f
+    q_pk = 1.0 / (c * n)
+    kappa_pk = q_pk ** (1.0 / n)
+    kappa = ufl.max_value(q, q_pk) ** (1.0 / n)
+    stretched = kappa_pk + (kappa - kappa_pk) / stretch
+    return ufl.conditional(ufl.gt(q, q_pk), stretched / kappa * ufl.exp(-c * stretched**n), f)
+
+
+def bond_integrity_values(kappa: np.ndarray, c: float, n: float,
+                          stretch: np.ndarray | None = None) -> np.ndarray:
+    """`bond_integrity` in numpy, of the stretch κ (not q)."""
+    if stretch is None:
+        return np.exp(-c * kappa**n)
+    kappa_pk = peak_stretch(c, n)
+    past = kappa > kappa_pk
+    stretched = np.where(past, kappa_pk + (kappa - kappa_pk) / stretch, kappa)
+    return np.where(past, stretched / np.maximum(kappa, kappa_pk) * np.exp(-c * stretched**n),
+                    np.exp(-c * kappa**n))
+
+
 def stretches(eps, rule: SphereRule, eps_t, eps_c, n) -> ufl.core.expr.Expr:
     """UFL vector of κ = q^(1/n) for every direction of the rule (what the history stores)."""
     values = []
@@ -100,7 +141,7 @@ def stretches(eps, rule: SphereRule, eps_t, eps_c, n) -> ufl.core.expr.Expr:
 
 
 def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, linear: bool = False,
-           acting=None, loading_ties: bool = False):
+           acting=None, loading_ties: bool = False, stretch=None):
     """VMIB stress for the UFL strain `eps`.
 
     history: UFL vector of κ_max per direction (None: reversible, f from the current strain).
@@ -113,6 +154,8 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
              same; the tangent at a committed state becomes the one of continued loading (what
              dissipation control linearises) instead of the secant (what keeps Newton from a
              homogeneous softening state on the homogeneous branch under load control).
+    stretch: UFL vector of the crack-band stretch β per direction (`bond_integrity`), or None: the
+             paper's law.
     """
     k, r = bond_stiffness(E, nu)
     sigma = 0
@@ -128,11 +171,12 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
         if history is not None:
             q_max = history[i] ** n
             q = ufl.conditional(ufl.ge(q, q_max), q, q_max) if loading_ties else ufl.max_value(q, q_max)
-        sigma = sigma + float(w) * (f_min + (1 - f_min) * ufl.exp(-c * q)) * bond
+        f = bond_integrity(q, c, n, None if stretch is None else stretch[i])
+        sigma = sigma + float(w) * (f_min + (1 - f_min) * f) * bond
     return sigma
 
 
-def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None):
+def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, stretch=None):
     """Energy density [J/m³] the bonds dissipate from their history κ_max to the trial state at `eps`:
 
         Σ_i w_i ψ_i(ε) (f_r(κ_max,i) − f_r(max(κ_i, κ_max,i))),   ψ = ½ (k ε_n² + r |γ|²),
@@ -146,13 +190,37 @@ def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, his
         q_old = history[i] ** n
         q = ufl.max_value(bond_exponent(eps_n, gamma, eps_t, eps_c, n), q_old)
         psi = 0.5 * (k * eps_n**2 + r * ufl.dot(gamma, gamma))
-        total = total + float(w) * psi * (1 - f_min) * (ufl.exp(-c * q_old) - ufl.exp(-c * q))
+        beta = None if stretch is None else stretch[i]
+        drop = bond_integrity(q_old, c, n, beta) - bond_integrity(q, c, n, beta)
+        total = total + float(w) * psi * (1 - f_min) * drop
     return total
 
 
-def integrity(kappa_max: np.ndarray, rule: SphereRule, c: float, n: float) -> np.ndarray:
+def integrity(kappa_max: np.ndarray, rule: SphereRule, c: float, n: float,
+              stretch: np.ndarray | None = None) -> np.ndarray:
     """Weighted fraction of intact bonds Σ w f(κ_max) / 4π per cell (1 intact, 0 fully broken)."""
-    return np.exp(-c * kappa_max**n) @ rule.weights / (4 * math.pi)
+    return bond_integrity_values(kappa_max, c, n, stretch) @ rule.weights / (4 * math.pi)
+
+
+def crack_band_stretch(fracture_energy: float, extent: np.ndarray, E: float, nu: float, eps_t: np.ndarray,
+                       c: float, n: float) -> np.ndarray:
+    """The stretch β of each bond whose cell is `extent` [m] across along the bond's direction:
+    under equal triaxial tension every bond stretches alike and a unit volume dissipates
+    Σ_i w_i k ε_t² (w_pre + β w_post) = 4π k ε_t² (w_pre + β w_post) to full separation; β makes that
+    G_f / h (the crack band of Bažant & Oh: a band one cell wide dissipates G_f per unit crack area),
+    h the cell's extent along the bond, the width of a band the bond's crack would open across."""
+    k, _ = bond_stiffness(E, nu)
+    pre, post = separation_integrals(c, n)
+    return (fracture_energy / (4 * math.pi * k * eps_t**2 * extent) - pre) / post
+
+
+def separation_energy(E: float, nu: float, eps_t: float, c: float, n: float, part: str = "all") -> float:
+    """The energy per unit volume [J/m³] the paper's law (no stretch) dissipates under equal triaxial
+    tension: 4π k ε_t² (w_pre + w_post) to full separation ("all"), or only the part before the bond
+    peak ("pre", what no stretch can change: G_f / h must exceed it)."""
+    k, _ = bond_stiffness(E, nu)
+    pre, post = separation_integrals(c, n)
+    return 4 * math.pi * k * eps_t**2 * (pre if part == "pre" else pre + post)
 
 
 class VMIB:
@@ -170,14 +238,22 @@ class VMIB:
     cut_integrity: with an element partition, a cell is cut once its worst bond's integrity f falls to
     this value: 0.01 (default) a fully softened bond; exp(−1/n) ≈ 0.78 the bond's peak, so the crack
     takes over before the cell softens (more robust where softening cells make Newton stall).
+    fracture_energy: G_f [J/m²] of the crack band (None: the paper's law, unchanged): each bond's branch
+    past its peak is stretched (`bond_integrity`) so that a cell dissipates G_f / h to full separation
+    under equal triaxial tension, h the cell's extent along the bond (`crack_band_stretch`); β < 1
+    steepens it. A mesh with a cell too coarse for G_f (G_f / h at or below the energy the bond
+    dissipates before its peak, which no stretch changes) is refused when the law is built.
     """
 
     name = "vmib"
 
     def __init__(self, params: VMIBParameters, rule: SphereRule, irreversible: bool = True,
                  max_new_broken: int | None = None, weak_zone=None, weak_factor: float = 0.9,
-                 pre_broken=None, cut_integrity: float = 0.01):
+                 pre_broken=None, cut_integrity: float = 0.01, fracture_energy: float | None = None):
         params.check()
+        if fracture_energy is not None:
+            check_finite_range("fracture-energy", fracture_energy, low=0.0, low_open=True, hint=" J/m²")
+        self.fracture_energy = fracture_energy
         check_finite_range("cut_integrity", cut_integrity, low=0.0, high=1.0, low_open=True, high_open=True)
         self.cut_integrity = cut_integrity
         if pre_broken is not None and not irreversible:
@@ -200,7 +276,8 @@ class VMIB:
         """The law's parameters as numbers (summary.json; restarts compare them)."""
         p = self.params
         names = ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")
-        return {name: float(getattr(p, name)) for name in names} | {"rule": self.rule.name}
+        return {name: float(getattr(p, name)) for name in names} | {"rule": self.rule.name,
+                                                                     "fracture_energy": self.fracture_energy}
 
     def build(self, domain, eps, cut_mask=None) -> Material:
         """The VMIB material of `domain` (rockfrac_fx.materials.base). cut_mask is not used: a cut
@@ -212,7 +289,10 @@ class VMIB:
             centroids = compat.cell_vertex_coordinates(domain).mean(axis=1)
             scale.x.array[:] = np.where(self.weak_zone(centroids.T), self.weak_factor, 1.0)
             k["eps_t"], k["eps_c"] = k["eps_t"] * scale, k["eps_c"] * scale
-        history = None
+        history = stretch = self.stretch = None
+        if self.fracture_energy is not None:
+            self.stretch = self._crack_band(domain, scale.x.array if self.weak_zone is not None else 1.0)
+            stretch = self.stretch
         if self.irreversible:
             space = compat.dg0_space(domain, (self.rule.num_directions,))
             self.kappa_max = fem.Function(space, name="bond_stretch_max")
@@ -223,21 +303,46 @@ class VMIB:
                 # κ with exp(−c κ^n) = 1e-12: every bond of these cells fully softened
                 kappa = (np.log(1e12) / self.params.c) ** (1 / self.params.n)
                 self.kappa_max.x.array.reshape(-1, self.rule.num_directions)[broken] = kappa
-        sigma = stress(eps, self.rule, **k, history=history)
+        sigma = stress(eps, self.rule, **k, history=history, stretch=stretch)
 
         def secant(deps):
-            return stress(eps, self.rule, **k, history=history, acting=deps)
+            return stress(eps, self.rule, **k, history=history, acting=deps, stretch=stretch)
 
         if not self.irreversible:
             return Material(sigma, secant=secant, parameters=self.summary())
         self.history = BondHistory(self, domain, eps)
         self.history.update_integrity()
         return Material(sigma, hooks=self.history, state=self.history, secant=secant,
-                        loading_stress=stress(eps, self.rule, **k, history=history, loading_ties=True),
+                        loading_stress=stress(eps, self.rule, **k, history=history, loading_ties=True,
+                                              stretch=stretch),
                         output=self.history.integrity, damage=lambda: 1.0 - self.history.integrity.x.array,
                         cut_candidates=self.history.cut_candidates,
-                        dissipation=dissipation(eps, self.rule, **k, history=history),
+                        dissipation=dissipation(eps, self.rule, **k, history=history, stretch=stretch),
                         parameters=self.summary())
+
+    def _crack_band(self, domain, strength_scale) -> fem.Function:
+        """The DG0 field of the crack-band stretch β per cell and direction (collective); refuses a mesh
+        with a cell too coarse for the fracture energy (β ≤ 0 somewhere)."""
+        p = self.params
+        vertices = compat.cell_vertex_coordinates(domain)
+        along = vertices @ self.rule.directions.T                       # (cells, 4, m)
+        extent = along.max(axis=1) - along.min(axis=1)
+        eps_t = p.eps_t * np.asarray(strength_scale, dtype=float).reshape(-1, 1)
+        beta = crack_band_stretch(self.fracture_energy, extent, p.E, p.nu, eps_t, p.c, p.n)
+        n = compat.owned_cells(domain)
+        lowest = domain.comm.allreduce(float(beta[:n].min()) if n else math.inf, op=MPI.MIN)
+        if not lowest > 0.0:
+            coarsest = domain.comm.allreduce(float(extent[:n].max()) if n else 0.0, op=MPI.MAX)
+            strongest = p.eps_t * float(np.max(strength_scale))     # the most pre-peak energy
+            largest = self.fracture_energy / separation_energy(p.E, p.nu, strongest, p.c, p.n, part="pre")
+            raise ParameterError(f"fracture-energy = {self.fracture_energy:g} J/m²: only cells under "
+                                 f"{largest:.4g} m across can dissipate it (a larger one dissipates more "
+                                 f"before its bonds peak); the coarsest cell is {coarsest:.4g} m across: "
+                                 "refine the mesh or raise the fracture energy")
+        space = compat.dg0_space(domain, (self.rule.num_directions,))
+        field = fem.Function(space, name="crack_band_stretch")
+        field.x.array[:] = beta.reshape(-1)
+        return field
 
 
 class BondHistory:
@@ -280,34 +385,42 @@ class BondHistory:
         np.maximum(kmax, self._trial().reshape(-1), out=kmax)
         self.update_integrity()
 
+    @property
+    def _stretch(self) -> np.ndarray | None:
+        return None if self.law.stretch is None else self.law.stretch.x.array.reshape(-1, self.m)
+
     def update_integrity(self) -> None:
         """Refresh the DG0 output field Σ w f(κ_max)/4π (1 intact, 0 broken)."""
         c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
         kappa_max = self.law.kappa_max.x.array.reshape(-1, self.m)
-        self.integrity.x.array[:] = integrity(kappa_max, self.law.rule, c, n)
+        self.integrity.x.array[:] = integrity(kappa_max, self.law.rule, c, n, self._stretch)
 
     @property
-    def broken(self) -> float:
-        """κ at which f = 1e-12: a bond this stretched carries nothing."""
+    def broken(self) -> np.ndarray | float:
+        """κ at which f ≤ 1e-12: a bond this stretched carries nothing (per bond with a crack band)."""
         c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
-        return (np.log(1e12) / c) ** (1 / n)
+        kappa = (np.log(1e12) / c) ** (1 / n)
+        if self._stretch is None:
+            return kappa
+        return self.peak + self._stretch * (kappa - self.peak)
 
     def force(self) -> int:
         """Break the bonds past the peak in the worst cells of the current iterate (at most
         max_new_broken, default 1, cells chosen globally by their worst κ, ties by original cell index)."""
         trial = self._trial()[: self.n_owned]
         kmax = self.law.kappa_max.x.array.reshape(-1, self.m)
+        broken = np.broadcast_to(self.broken, kmax.shape)
         worst = trial.max(axis=1)
-        candidates = np.flatnonzero((worst >= self.peak) & (kmax[: self.n_owned].max(axis=1) < self.broken))
+        intact = (kmax[: self.n_owned] < broken[: self.n_owned]).all(axis=1)
+        candidates = np.flatnonzero((worst >= self.peak) & intact)
         count = max(1, self.law.max_new_broken or 1)
         order = candidates[np.argsort(-worst[candidates], kind="stable")][:count]
         keys = compat.original_cell_index(self.law.domain)[order]
         offers = self.comm.allgather(list(zip(-worst[order], keys, strict=True)))
         chosen = sorted(o for rank_offers in offers for o in rank_offers)[:count]
         mine = order[np.isin(keys, [key for _, key in chosen])]
-        rows = kmax[mine]
-        rows[trial[mine] >= self.peak] = self.broken   # the bonds of the chosen cells past the peak
-        kmax[mine] = rows
+        # the bonds of the chosen cells past the peak
+        kmax[mine] = np.where(trial[mine] >= self.peak, broken[mine], kmax[mine])
         self.law.kappa_max.x.scatter_forward()
         self.update_integrity()
         return len(chosen)
@@ -316,8 +429,11 @@ class BondHistory:
         """Owned cells whose worst bond has softened to the law's cut_integrity (f ≤ f_cut), for the
         EPM to cut (normals: None, i.e. along the most tensile principal strain)."""
         c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
-        kappa_cut = (-np.log(self.law.cut_integrity) / c) ** (1 / n)
         kmax = self.law.kappa_max.x.array.reshape(-1, self.m)[: self.n_owned]
+        if self._stretch is not None:
+            f = bond_integrity_values(kmax, c, n, self._stretch[: self.n_owned])
+            return np.flatnonzero(f.min(axis=1) <= self.law.cut_integrity), None
+        kappa_cut = (-np.log(self.law.cut_integrity) / c) ** (1 / n)
         return np.flatnonzero(kmax.max(axis=1) >= kappa_cut), None
 
     def post_step(self) -> int:
