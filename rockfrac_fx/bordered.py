@@ -38,7 +38,6 @@ from rockfrac_fx.loading import BoundaryConditions
 from rockfrac_fx.solver import NewtonSolver, SolveResult
 
 _REASON = PETSc.SNES.ConvergedReason
-ELASTIC_SHARE = 1e-3      # DissipationConstraint.determines: a path tangent within 0.1 % of the secant
 
 
 class LoadParameter(Protocol):
@@ -80,9 +79,9 @@ class Constraint(Protocol):
     def scale(self) -> float:
         """The magnitude g is measured against: |g| ≤ rtol × scale has converged."""
 
-    def determines(self, derivative: float, g_mu: float) -> bool:
-        """Whether g fixes μ near the start of a solve, given dg/dμ along the path there and ∂g/∂μ
-        (False: the solve stops, `BorderedNewton.undetermined`)."""
+    def determines(self, step: float, value: float, derivative: float, g_mu: float) -> bool:
+        """Whether g fixes μ near the start of a solve, given the first update `step` of μ from `value`,
+        dg/dμ along the path and ∂g/∂μ (False: the solve stops, `BorderedNewton.undetermined`)."""
 
 
 class DisplacementLoad:
@@ -211,7 +210,7 @@ class VolumeConstraint:
     def scale(self) -> float:
         return max(abs(self.target), 1e-300)
 
-    def determines(self, derivative: float, g_mu: float) -> bool:
+    def determines(self, step: float, value: float, derivative: float, g_mu: float) -> bool:
         return True           # the compliance bᵀK⁻¹b vanishes only at a volume turning point
 
 
@@ -223,8 +222,9 @@ class DissipationConstraint:
     damage law, penalty contact) the stored energy is ½ a b, the work of a step is ½(a₀ + a)(b − b₀)
     by the trapezoidal rule, and their difference is the dissipation above (docs/design.md)."""
 
-    def __init__(self, load: LoadParameter):
+    def __init__(self, load: LoadParameter, elastic_share: float = 1e-3):
         self.load = load
+        self.elastic_share = elastic_share
         self.a0 = self.b0 = 0.0
         self.amount = 0.0
         self._ga = self._gb = None
@@ -256,12 +256,16 @@ class DissipationConstraint:
         equilibrium residual, in energy."""
         return max(abs(self.amount), 0.5 * abs(self.a0 * self.b0), 1e-300)
 
-    def determines(self, derivative: float, g_mu: float) -> bool:
-        """dg/dμ along the path over ∂g/∂μ is 1 − (tangent/secant stiffness of the path): in an elastic
-        state (no bond loading on, every one unloaded or intact) it vanishes and no dissipation can be
-        prescribed; below ELASTIC_SHARE in magnitude the state counts as elastic. (Negative is no
-        objection: past a snap-back's turning point the dissipation grows as the load falls.)"""
-        return abs(derivative) >= ELASTIC_SHARE * abs(g_mu)
+    def determines(self, step: float, value: float, derivative: float, g_mu: float) -> bool:
+        """dg/dμ along the path, `derivative` = ½(a₀ − b₀ da/dμ), over ∂g/∂μ = `g_mu` = ½ a₀ is
+        1 − (tangent/secant stiffness of the path): in an elastic state (no bond loading on, every one
+        unloaded or intact) it vanishes, the first update has no bound and no dissipation can be
+        prescribed there. Refused below `elastic_share` in magnitude, set by the caller: a law whose
+        history follows the strain inside the solve is elastic below 1e-3 (a path tangent within 0.1 %
+        of the secant); a staggered law has no such floor (its re-solves after a change are elastic
+        but for the change, a few cells' worth). A negative ratio is no objection: past a snap-back's
+        turning point the dissipation grows as the load falls."""
+        return abs(derivative) >= self.elastic_share * abs(g_mu)
 
 
 class BorderedNewton:
@@ -378,11 +382,12 @@ class BorderedNewton:
             if not abs(self.derivative) > 1e-14 * scale:      # also catches NaN
                 reason = _REASON.DIVERGED_LINEAR_SOLVE
                 break
-            if iterations == 0 and not self.constraint.determines(self.derivative, g_mu):
+            dmu = -(g + self.g_u.dot(self.z1)) / self.derivative
+            mu = self.load.get()
+            if iterations == 0 and not self.constraint.determines(dmu, mu, self.derivative, g_mu):
                 self.undetermined = True
                 reason = _REASON.DIVERGED_INNER      # the constraint does not determine μ here
                 break
-            dmu = -(g + self.g_u.dot(self.z1)) / self.derivative
             x.copy(x0)
             mu0 = self.load.get()
             force = max(load_norm, floor)          # 0 only at rest: then full steps

@@ -42,11 +42,11 @@ class DissipationControl:
                  test: ufl.Argument, law_dissipation: fem.Form | None = None,
                  tangent: ufl.Form | None = None):
         self.load = DisplacementLoad(newton, boundary, residual, test)
-        self.constraint = DissipationConstraint(self.load)
+        self.implicit = law_dissipation is not None
+        self.constraint = DissipationConstraint(self.load, elastic_share=1e-3 if self.implicit else 0.0)
         self.solver = BorderedNewton(newton, self.load, self.constraint, tangent, max_backtracks=BACKTRACKS)
         self.comm = newton.comm
         self._law = law_dissipation
-        self.implicit = law_dissipation is not None
         # ½ F(u; u): the stored energy of a solid whose every term is positive-homogeneous of degree 2
         # in u (secant bulk laws, penalty contact; a Coulomb cap only approximately)
         self._energy = compat.form(0.5 * ufl.replace(residual, {test: newton.u}))

@@ -323,10 +323,15 @@ class LoadStepper:
         Under dissipation control a change (a cut, a damage jump) releases at once the energy the
         changed cells stored; the re-solve prescribes that release as the dissipation from the state
         before the change, so the load stays where the changed solid can carry it (re-solving at a
-        fixed load diverges past a snap-back; prescribing nothing would unload it)."""
+        fixed load diverges past a snap-back; prescribing nothing would unload it). A staggered law
+        (`PathControl.implicit` False) changes its history only between solves: its re-solves keep the
+        load (the release at fixed displacement underestimates what an event at that load releases,
+        and prescribing it would lower the load at every event) and fall back to the prescribed release
+        only where the fixed load has no equilibrium."""
         p, o = self.problem, self.options
         out = _Outcome(True)
         by_dissipation = mode == DISSIPATION
+        staggered = by_dissipation and not p.path.implicit
         while True:
             stored = p.path.energy() if by_dissipation else 0.0
             p.hooks.commit()
@@ -339,9 +344,20 @@ class LoadStepper:
                 return out
             out.passes += 1
             out.changes += n
-            if by_dissipation:
+            solved = None
+            if staggered or not by_dissipation:
+                before = p.u.x.array.copy()
+                solved = self._solve(p.solver)
+            if by_dissipation and (solved is None or not solved.ok):
+                if solved is not None:              # back to the state before the fixed-load re-solve
+                    p.u.x.array[:] = before
+                    p.set_load(pair[1])
                 p.path.begin(max(stored - p.path.energy(), 0.0), pair)
-            solved = self._solve(p.path.solver if by_dissipation else p.solver)
+                retry = self._solve(p.path.solver)
+                if solved is not None:
+                    retry.iterations += solved.iterations
+                    retry.linear += solved.linear
+                solved = retry
             out.iterations += solved.iterations
             out.linear += solved.linear
             out.result = solved.result
