@@ -88,6 +88,7 @@ class Reference:
     u: np.ndarray
     force: np.ndarray
     dissipation: np.ndarray
+    rest_dissipation: float    # [J] what the elastic rest dissipates before the layer peaks (and after)
 
     def distance(self, u: float, force: float) -> float:
         """Distance of (u, force) to the curve, in units of the peak's displacement and force."""
@@ -129,7 +130,8 @@ def reference(args: argparse.Namespace, points: int = 4000) -> Reference:
     rest = np.concatenate([np.interp(loading, er, _dissipated(er, sr)), np.full(len(sw) - k - 1,
                                                                                rest_dissipation)])
     return Reference(u=h * ew + (L - h) * eps_r, force=area * sw,
-                     dissipation=area * (h * _dissipated(ew, sw) + (L - h) * rest))
+                     dissipation=area * (h * _dissipated(ew, sw) + (L - h) * rest),
+                     rest_dissipation=area * (L - h) * rest_dissipation)
 
 
 def main(argv: list[str]) -> int:

@@ -10,11 +10,17 @@ def comm() -> MPI.Comm:
 
 
 def pytest_collection_modifyitems(config, items):
-    if MPI.COMM_WORLD.size > 1:
-        skip = pytest.mark.skip(reason="serial-only test (runs in the serial pass)")
-        for item in items:
-            if "serial" in item.keywords:
-                item.add_marker(skip)
+    """`serial` tests run only in the serial pass (they start subprocesses of their own); `parallel`
+    tests only under mpirun (they compare a run on every rank with one on COMM_SELF: serially that
+    would be a run compared with itself)."""
+    size = MPI.COMM_WORLD.size
+    skip_serial = pytest.mark.skip(reason="serial-only test (runs in the serial pass)")
+    skip_parallel = pytest.mark.skip(reason="compares COMM_WORLD with COMM_SELF: runs under mpirun only")
+    for item in items:
+        if "serial" in item.keywords and size > 1:
+            item.add_marker(skip_serial)
+        if "parallel" in item.keywords and size == 1:
+            item.add_marker(skip_parallel)
 
 
 @pytest.fixture

@@ -281,8 +281,9 @@ def test_prism_outputs_agree(comm, shared_tmp):
     assert a0 == pytest.approx(math.pi * 0.02**2, rel=0.35)
     damaged = [r["step"] for r in rows if r["damaged_cells"] > 0]
     grown = [r["step"] for r in rows if r["cut_cells"] > summary["initial_cut_cells"]]
-    assert (summary["first_damage"] or {}).get("step") == (damaged[0] if damaged else None)
-    assert (summary["first_growth"] or {}).get("step") == (grown[0] if grown else None)
+    assert damaged and grown, "the prism run must damage and grow within its steps (else nothing is checked)"
+    assert summary["first_damage"]["step"] == damaged[0]
+    assert summary["first_growth"]["step"] == grown[0]
     peak = max(rows, key=lambda r: abs(r["force"]))
     assert summary["peak"]["step"] == peak["step"]
     assert summary["peak_force"] == pytest.approx(max(abs(r["force"]) for r in rows), rel=1e-12)

@@ -2,6 +2,7 @@
 Mohr–Coulomb normal, and from then on their faces carry contact (and friction)."""
 
 import numpy as np
+import pytest
 from mpi4py import MPI
 
 from meshes.box import box_mesh
@@ -66,6 +67,7 @@ def test_shear_failure_cuts_on_the_mohr_coulomb_plane_and_faces_carry_contact(co
     assert scene.reactions()[0] < 0
 
 
+@pytest.mark.parallel
 def test_damage_epm_serial_equals_parallel(comm):
     """Tension with heterogeneous strength (Weibull, seeded by original cell index) on COMM_WORLD and
     COMM_SELF: the same cut cells and reaction history (1e-7 of the peak: two solves stopped at Newton's

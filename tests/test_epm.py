@@ -143,6 +143,7 @@ def cut_keys(scene, epm):
     return k[order], a[order]
 
 
+@pytest.mark.parallel
 def test_growth_is_the_same_serially_and_in_parallel(comm):
     """The notched VMIB block on COMM_WORLD and on COMM_SELF: the same steps, the same cut cells (by original
     cell index) and the same load–displacement curve, up to the first cut to 1e-7 of the peak (two solves

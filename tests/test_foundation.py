@@ -110,6 +110,7 @@ def test_uniaxial_reaction_matches_closed_form(comm):
     assert reaction == pytest.approx(E * 0.05, rel=1e-10)
 
 
+@pytest.mark.parallel
 def test_parallel_answer_equals_serial(comm):
     """The same nonlinear stepped problem on COMM_WORLD and on COMM_SELF (a serial solve on every
     rank) gives the same reaction history to round-off (1e-10 relative; LU and identical steps)."""
@@ -129,8 +130,9 @@ def test_parallel_answer_equals_serial(comm):
 @pytest.mark.parametrize("line_search", ["bt", "cp"])
 def test_line_search_option_reaches_snes_and_solves(comm, line_search):
     """SolverOptions.line_search sets the SNES line search of the solver's prefix (what --line-search
-    passes), and either one solves the path-independent stiffening problem to the same answer (Newton
-    rtol 1e-9 → 1e-7)."""
+    passes), and either one solves the stiffening problem in one step to the answer of another
+    algorithm: 16 load steps of full Newton steps (line search "basic"). The law is hyperelastic and
+    convex, so the solution is unique and path-independent (Newton rtol 1e-9 → 1e-7)."""
     from petsc4py import PETSc
 
     scene = tension_scene(comm, stiffening_law(beta=1000.0), SolverOptions(line_search=line_search))
@@ -138,7 +140,8 @@ def test_line_search_option_reaches_snes_and_solves(comm, line_search):
     assert PETSc.Options().getString(prefix + "snes_linesearch_type") == line_search
     scene.set_load(1.0)
     assert scene.solver.solve().converged
-    reference = tension_scene(comm, stiffening_law(beta=1000.0))
-    reference.set_load(1.0)
-    assert reference.solver.solve().converged
+    reference = tension_scene(comm, stiffening_law(beta=1000.0), SolverOptions(line_search="basic"))
+    for k in range(1, 17):
+        reference.set_load(k / 16)
+        assert reference.solver.solve().converged
     assert scene.reactions()[0] == pytest.approx(reference.reactions()[0], rel=1e-7)

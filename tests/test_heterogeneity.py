@@ -78,6 +78,7 @@ def cell_values(field) -> np.ndarray:
     return field.x.array[compat.cell_dofs(field.function_space)[0][:, 0]]
 
 
+@pytest.mark.parallel
 def test_field_is_rank_independent(comm):
     """The field on COMM_WORLD, gathered by original cell index, equals the COMM_SELF build and sample
     `original index` of the global stream, exactly (the same numbers, only placed)."""
@@ -107,6 +108,7 @@ def cylinder_compression(comm, shape: float, steps: int = 16):
     return law, domain, np.array(stress)
 
 
+@pytest.mark.parallel
 def test_heterogeneous_cylinder_parallel_equals_serial(comm):
     """The damage field keyed by original cell index and the stress history on COMM_WORLD equal a COMM_SELF
     run: D to 1e-8 absolute, stresses to 1e-7 relative (LU, identical steps; two solves stopped at

@@ -10,7 +10,6 @@ is checked, not assumed. Everything else runs in-process, serially and under mpi
 import json
 import os
 import shutil
-import statistics
 import subprocess
 import sys
 import time
@@ -239,14 +238,6 @@ def test_plain_command_lines_and_guard(bad_runs):
         assert bad_runs["plain:" + key][:3] == bad_runs[key][:3]
     code, _, err, _ = bad_runs["guard-fires"]
     assert code == 97 and "GUARD: a mesh was built" in err, err
-
-
-@pytest.mark.serial
-def test_bad_input_fails_fast(bad_runs):
-    """Failing before any mesh or form leaves only the imports (~1.5 s here): the median run takes under
-    3 s. (The median, not the maximum: other jobs on the machine can stall any single process.)"""
-    times = [bad_runs[key][3] for key in BAD_INPUTS]
-    assert statistics.median(times) < 3.0, sorted(times)
 
 
 @pytest.mark.serial

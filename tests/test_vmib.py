@@ -163,12 +163,14 @@ def test_tension_curve_serial_equals_parallel(comm):
     rank) to 1e-7 of the peak load (LU, same steps; two solves stopped at Newton's rtol 1e-9 differ by
     that times the conditioning, which softening raises). The curve rises, peaks and softens, and matches the
     material-point uniaxial-stress curve."""
-    report_w, curve_w, _ = run_curve(comm)
     report_s, curve_s, _ = run_curve(MPI.COMM_SELF)
-    assert report_w.completed and report_s.completed
-    assert [r.fraction for r in report_w.records] == [r.fraction for r in report_s.records]
+    assert report_s.completed
     peak = np.abs(curve_s[:, 1]).max()
-    np.testing.assert_allclose(curve_w[:, 1], curve_s[:, 1], rtol=0, atol=1e-7 * peak)
+    if comm.size > 1:        # serially COMM_WORLD is COMM_SELF: nothing to compare
+        report_w, curve_w, _ = run_curve(comm)
+        assert report_w.completed
+        assert [r.fraction for r in report_w.records] == [r.fraction for r in report_s.records]
+        np.testing.assert_allclose(curve_w[:, 1], curve_s[:, 1], rtol=0, atol=1e-7 * peak)
     k = int(np.argmax(curve_s[:, 1]))
     assert 0 < k < len(curve_s) - 1 and curve_s[-1, 1] < 0.8 * peak
     # homogeneous state: the bar's stress (reaction / area 1) is the material point's uniaxial stress

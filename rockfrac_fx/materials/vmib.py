@@ -233,8 +233,6 @@ class VMIB:
     weak_zone, weak_factor: cells whose centroid satisfies weak_zone(x) (x of shape (3, N)) have their
     bond strain scales ε_t, ε_c multiplied by weak_factor — a deterministic flaw that fixes where the
     crack localises (None: uniform).
-    pre_broken: cells whose centroid satisfies pre_broken(x) start with every bond broken (f = f_min):
-    a notch or sawn slot in the VMIB sense. Needs irreversible=True.
     cut_integrity: with an element partition, a cell is cut once its worst bond's integrity f falls to
     this value: 0.01 (default) a fully softened bond; exp(−1/n) ≈ 0.78 the bond's peak, so the crack
     takes over before the cell softens (more robust where softening cells make Newton stall).
@@ -249,16 +247,13 @@ class VMIB:
 
     def __init__(self, params: VMIBParameters, rule: SphereRule, irreversible: bool = True,
                  max_new_broken: int | None = None, weak_zone=None, weak_factor: float = 0.9,
-                 pre_broken=None, cut_integrity: float = 0.01, fracture_energy: float | None = None):
+                 cut_integrity: float = 0.01, fracture_energy: float | None = None):
         params.check()
         if fracture_energy is not None:
             check_finite_range("fracture-energy", fracture_energy, low=0.0, low_open=True, hint=" J/m²")
         self.fracture_energy = fracture_energy
         check_finite_range("cut_integrity", cut_integrity, low=0.0, high=1.0, low_open=True, high_open=True)
         self.cut_integrity = cut_integrity
-        if pre_broken is not None and not irreversible:
-            raise ParameterError("pre_broken needs irreversible = True (broken bonds are bond history)")
-        self.pre_broken = pre_broken
         check_finite_range("weak_factor", weak_factor, low=0.0, high=1.0, low_open=True)
         self.weak_zone = weak_zone
         self.weak_factor = weak_factor
@@ -297,12 +292,6 @@ class VMIB:
             space = compat.dg0_space(domain, (self.rule.num_directions,))
             self.kappa_max = fem.Function(space, name="bond_stretch_max")
             history = self.kappa_max
-            if self.pre_broken is not None:
-                centroids = compat.cell_vertex_coordinates(domain).mean(axis=1)
-                broken = self.pre_broken(centroids.T)
-                # κ with exp(−c κ^n) = 1e-12: every bond of these cells fully softened
-                kappa = (np.log(1e12) / self.params.c) ** (1 / self.params.n)
-                self.kappa_max.x.array.reshape(-1, self.rule.num_directions)[broken] = kappa
         sigma = stress(eps, self.rule, **k, history=history, stretch=stretch)
 
         def secant(deps):

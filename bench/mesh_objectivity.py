@@ -1,0 +1,173 @@
+"""Mesh objectivity of VMIB softening with and without the crack band (--fracture-energy).
+
+    bin/fx python3 bench/mesh_objectivity.py           # writes docs/mesh_objectivity.{md,png}, bench/results/
+    bin/fx python3 bench/mesh_objectivity.py --report bench/results/mesh_objectivity.json   # md, png only
+
+Two scenes, each on three meshes whose cells halve, run to separation under dissipation control on 2
+ranks, with the paper's law and with a fracture energy G_f:
+
+- the bar with a weak layer (cases/weak_layer_bar.py, 10, 20 and 40 layers; the layer is one cell):
+  the energy per unit section the whole bar dissipated, less the closed-form share of the elastic rest
+  (its pre-peak dissipation, the same with and without G_f: the rest never passes its peak), is the
+  layer's energy per unit crack area;
+- the notched demo block (cases/demo_notched_tension.py, 5×5×9, 7×7×13 and 9×9×17 nodes): its peak
+  force and its dissipated energy over the crack area it grew.
+
+The table gives the peak force, the dissipated energy and the energy per crack area on each mesh and
+their spread (max/min − 1) over the meshes; the figure plots them against the cell size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+BAR_LAYERS = (10, 20, 40)
+BAR_ENERGY = 400.0                  # J/m²: every bar mesh accepts it (docs/design.md §3)
+DEMO_NODES = ((5, 5, 9), (7, 7, 13), (9, 9, 17))
+DEMO_ENERGY = 100.0                 # J/m²: three times what the paper's law dissipates at the default mesh
+
+
+def history(out: Path) -> list[dict]:
+    with open(out / "history.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def run(script: str, args: list[str], out: Path) -> tuple[list[dict], dict, float]:
+    cmd = ["mpirun", "-n", "2", sys.executable, str(ROOT / "cases" / script), *args, "--out", str(out)]
+    start = time.perf_counter()
+    subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False)
+    return history(out), json.loads((out / "summary.json").read_text()), time.perf_counter() - start
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
+    p.add_argument("--docs", default=str(ROOT / "docs"))
+    p.add_argument("--results", default=str(ROOT / "bench" / "results"))
+    p.add_argument("--report", default=None, help="re-render the markdown and figure from this JSON, no runs")
+    args = p.parse_args()
+    if args.report is not None:
+        results = json.loads(Path(args.report).read_text())
+    else:
+        results = {"bar": [], "demo": []}
+        (ROOT / "results").mkdir(exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=ROOT / "results") as tmp:
+            for layers in BAR_LAYERS:
+                for energy in (None, BAR_ENERGY):
+                    extra = [] if energy is None else ["--fracture-energy", str(energy)]
+                    out = Path(tmp) / f"bar-{layers}-{energy}"
+                    rows, summary, wall = run("weak_layer_bar.py", ["--layers", str(layers), *extra], out)
+                    results["bar"].append(measure_bar(layers, energy, rows, summary, wall))
+                    print(results["bar"][-1], flush=True)
+            for nodes in DEMO_NODES:
+                for energy in (None, DEMO_ENERGY):
+                    extra = [] if energy is None else ["--fracture-energy", str(energy)]
+                    out = Path(tmp) / f"demo-{'x'.join(map(str, nodes))}-{energy}"
+                    rows, summary, wall = run("demo_notched_tension.py",
+                                              ["--nodes", *map(str, nodes), *extra], out)
+                    results["demo"].append(measure_demo(nodes, energy, rows, summary, wall))
+                    print(results["demo"][-1], flush=True)
+        Path(args.results).mkdir(parents=True, exist_ok=True)
+        (Path(args.results) / "mesh_objectivity.json").write_text(json.dumps(results, indent=1))
+    render(results, Path(args.docs))
+
+
+def measure_bar(layers: int, energy: float | None, rows: list[dict], summary: dict, wall: float) -> dict:
+    from cases import weak_layer_bar as bar
+
+    ref = bar.reference(bar.parser().parse_args(["--layers", str(layers)]))
+    area = bar.SIDE**2
+    rest = ref.rest_dissipation / area
+    total = float(rows[-1]["dissipation_total"]) / area if rows else float("nan")
+    return {"layers": layers, "h": bar.L / layers, "fracture_energy": energy, "end": summary.get("end", ""),
+            "steps": len(rows), "wall_s": wall, "peak_force": max(abs(float(r["force"])) for r in rows),
+            "dissipation_per_area": total, "rest_per_area": rest, "layer_per_area": total - rest}
+
+
+def measure_demo(nodes, energy: float | None, rows: list[dict], summary: dict, wall: float) -> dict:
+    area0 = float(rows[0]["crack_area"]) if rows else 0.0
+    grown = float(rows[-1]["crack_area"]) - area0 if rows else float("nan")
+    total = float(rows[-1]["dissipation_total"]) if rows else float("nan")
+    return {"nodes": list(nodes), "h": 0.2 / (nodes[2] - 1), "fracture_energy": energy,
+            "end": summary.get("end", ""), "steps": len(rows), "wall_s": wall,
+            "peak_force": max(abs(float(r["force"])) for r in rows) if rows else float("nan"),
+            "dissipation": total, "crack_area_grown": grown,
+            "dissipation_per_area": total / grown if grown > 0 else float("nan")}
+
+
+def spread(values) -> float:
+    v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
+    return float(v.max() / v.min() - 1) if len(v) else float("nan")
+
+
+def render(results: dict, docs: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines = ["# Mesh objectivity: VMIB with and without the crack band", "",
+             "Generated by `bin/fx python3 bench/mesh_objectivity.py` (2 ranks, dissipation control; every "
+             "number in `bench/results/mesh_objectivity.json`).", ""]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    for energy in (None, BAR_ENERGY):
+        rows = [r for r in results["bar"] if r["fracture_energy"] == energy]
+        label = "paper's law" if energy is None else f"G_f = {energy:g} J/m²"
+        axes[0].plot([r["h"] for r in rows], [r["layer_per_area"] for r in rows], "o-", label=label)
+    axes[0].set(xlabel="layer height h [m]", ylabel="layer energy per crack area [J/m²]",
+                title="bar with a weak layer")
+    for energy in (None, DEMO_ENERGY):
+        rows = [r for r in results["demo"] if r["fracture_energy"] == energy]
+        label = "paper's law" if energy is None else f"G_f = {energy:g} J/m²"
+        axes[1].plot([r["h"] for r in rows], [1e-3 * r["peak_force"] for r in rows], "o-", label=label)
+        axes[2].plot([r["h"] for r in rows], [r["dissipation_per_area"] for r in rows], "o-", label=label)
+    axes[1].set(xlabel="cell height h [m]", ylabel="peak force [kN]", title="notched demo block")
+    axes[2].set(xlabel="cell height h [m]", ylabel="dissipated energy / grown crack area [J/m²]",
+                title="notched demo block")
+    for ax in axes:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(docs / "mesh_objectivity.png", dpi=110)
+    plt.close(fig)
+    lines += ["## Bar with a weak layer", "",
+              "| layers | h [m] | G_f [J/m²] | steps | end | peak force [kN] | energy / section [J/m²] | "
+              "rest (closed form) | layer per crack area [J/m²] |",
+              "|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
+    for r in results["bar"]:
+        lines.append(f"| {r['layers']} | {r['h']:.4g} | {r['fracture_energy'] or 'off'} | {r['steps']} | "
+                     f"{r['end']} | {1e-3 * r['peak_force']:.4g} | {r['dissipation_per_area']:.4g} | "
+                     f"{r['rest_per_area']:.4g} | {r['layer_per_area']:.4g} |")
+    for energy in (None, BAR_ENERGY):
+        rows = [r for r in results["bar"] if r["fracture_energy"] == energy]
+        lines.append(f"\nSpread over the meshes, {'paper' if energy is None else 'G_f'}: layer energy per "
+                     f"crack area {100 * spread(r['layer_per_area'] for r in rows):.1f} %, peak force "
+                     f"{100 * spread(r['peak_force'] for r in rows):.2f} %.")
+    lines += ["", "## Notched demo block", "",
+              "| nodes | h [m] | G_f [J/m²] | steps | end | peak force [kN] | dissipated [J] | crack grown "
+              "[m²] | per crack area [J/m²] |", "|---|---:|---:|---:|---|---:|---:|---:|---:|"]
+    for r in results["demo"]:
+        lines.append(f"| {'×'.join(map(str, r['nodes']))} | {r['h']:.4g} | {r['fracture_energy'] or 'off'} | "
+                     f"{r['steps']} | {r['end']} | {1e-3 * r['peak_force']:.4g} | {r['dissipation']:.4g} | "
+                     f"{r['crack_area_grown']:.4g} | {r['dissipation_per_area']:.4g} |")
+    for energy in (None, DEMO_ENERGY):
+        rows = [r for r in results["demo"] if r["fracture_energy"] == energy]
+        lines.append(f"\nSpread over the meshes, {'paper' if energy is None else 'G_f'}: peak force "
+                     f"{100 * spread(r['peak_force'] for r in rows):.1f} %, energy per crack area "
+                     f"{100 * spread(r['dissipation_per_area'] for r in rows):.1f} %.")
+    lines += ["", "![against the cell size](mesh_objectivity.png)", ""]
+    (docs / "mesh_objectivity.md").write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
