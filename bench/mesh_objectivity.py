@@ -10,7 +10,7 @@ ranks, with the paper's law and with a fracture energy G_f:
   the energy per unit section the whole bar dissipated, less the closed-form share of the elastic rest
   (its pre-peak dissipation, the same with and without G_f: the rest never passes its peak), is the
   layer's energy per unit crack area;
-- the notched demo block (cases/demo_notched_tension.py, 5×5×9, 7×7×13 and 9×9×17 nodes): its peak
+- the notched demo block (cases/demo_notched_tension.py, 5×5×9, 6×6×11 and 7×7×13 nodes): its peak
   force and its dissipated energy over the crack area it grew.
 
 The table gives the peak force, the dissipated energy and the energy per crack area on each mesh and
@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 
 BAR_LAYERS = (10, 20, 40)
 BAR_ENERGY = 400.0                  # J/m²: every bar mesh accepts it (docs/design.md §3)
-DEMO_NODES = ((5, 5, 9), (7, 7, 13), (9, 9, 17))
+DEMO_NODES = ((5, 5, 9), (6, 6, 11), (7, 7, 13))
 DEMO_ENERGY = 100.0                 # J/m²: three times what the paper's law dissipates at the default mesh
 
 

@@ -145,3 +145,31 @@ def test_constraint_gradient_matches_finite_differences(comm):
     fd = (values[0] - values[1]) / (2 * step)
     exact = g_u.dot(delta)
     assert fd == pytest.approx(exact, rel=1e-6)
+
+
+@pytest.mark.parallel
+def test_demo_path_on_all_ranks_equals_one_rank(comm):
+    """The notched demo (5×5×9 nodes) under dissipation control, Δτ not adapted to the iterations, for
+    40 steps — past the peak, through cuts and mode switches: on all ranks and on COMM_SELF the same
+    modes and cut cells step by step, and the reactions equal to 1e-6 of the peak (LU on both; a cut's
+    normal follows the strain of a near-void cell, which round-off moves most)."""
+    from dataclasses import replace
+
+    from cases import demo_notched_tension as demo
+    from rockfrac_fx.cli import stepper_options
+    from rockfrac_fx.stepping import LoadStepper
+
+    args = demo.parser().parse_args(["--nodes", "5", "5", "9", "--out", "unused"])
+    runs = []
+    for c in (comm, MPI.COMM_SELF):
+        scene = demo.build(args, c)
+        rows = []
+        options = replace(stepper_options(args, path=True), adapt=False)
+        LoadStepper(scene, options, on_step=lambda r, s=scene, out=rows: out.append(
+            (r.control, s.epm.cells.count(), s.reactions()[0]))).run(max_steps=40)
+        runs.append(rows)
+    parallel, serial = runs
+    assert [r[:2] for r in parallel] == [r[:2] for r in serial]
+    assert serial[-1][1] > serial[0][1] and "dissipation" in {r[0] for r in serial}
+    peak = max(abs(r[2]) for r in serial)
+    np.testing.assert_allclose([r[2] for r in parallel], [r[2] for r in serial], rtol=0, atol=1e-6 * peak)
