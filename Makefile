@@ -61,6 +61,7 @@ bench: env
 	$(FX) python3 bench/hydraulic_controls.py
 	$(FX) python3 bench/path_following.py
 	$(FX) python3 bench/mesh_objectivity.py
+	$(FX) python3 bench/linear_solvers.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache .ruff_cache

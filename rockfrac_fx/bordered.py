@@ -324,6 +324,20 @@ class BorderedNewton:
         self.u.x.scatter_forward()
 
     def solve(self, max_iterations: int | None = None, secant: bool = False) -> SolveResult:
+        """`_solve`; with the Newton solver's "auto" linear solver, a solve whose Krylov iterations
+        fail is redone from its start with MUMPS."""
+        start, mu = compat.petsc_vec(self.u).copy(), self.load.get()
+        result = self._solve(max_iterations, secant)
+        if result.ksp_reason < 0 and self.newton.falls_back:
+            start.copy(compat.petsc_vec(self.u))
+            self.u.x.scatter_forward()
+            self.load.set(mu)
+            with self.newton.direct():
+                result = self._solve(max_iterations, secant)
+        start.destroy()
+        return result
+
+    def _solve(self, max_iterations: int | None, secant: bool) -> SolveResult:
         """Bordered Newton from the current (u, μ); on return they hold the last iterate.
 
         Converged after at least one update when ‖r‖ ≤ max(rtol × the load's norm, atol, the round-off
@@ -335,6 +349,7 @@ class BorderedNewton:
         that many times (the softening tangents of fracture make full Newton steps cycle)."""
         n, o = self.newton, self.options
         max_iterations = max_iterations or o.max_iterations
+        self.ksp.setFromOptions()          # the Newton solver's current linear solver
         x = compat.petsc_vec(self.u)
         x0 = x.duplicate()
         A = n.A

@@ -20,7 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from rockfrac_fx.solver import LINE_SEARCHES, LINEAR_SOLVERS, SolverOptions
+from rockfrac_fx.solver import AUTO_DOFS, LINE_SEARCHES, LINEAR_SOLVERS, SolverOptions
 from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.stepping import StepperOptions
 from rockfrac_fx.validate import (
@@ -129,9 +129,10 @@ def add_common_arguments(p: Parser, out: str, rule: str | None = "bazant-oh-21",
             check=lambda v: check_int_range("max-new-broken", v, low=0),
             help="cells allowed to break in one step before the step is cut back, in [0, inf) (default: no "
                  "bound)")
-    p.add_argument("--linear-solver", default="lu",
-                   help=f"one of {', '.join(LINEAR_SOLVERS)} (lu: robust, small meshes; gmres: large meshes, "
-                        "indefinite tangents; cg: pre-peak only)")
+    p.add_argument("--linear-solver", default="auto",
+                   help=f"one of {', '.join(LINEAR_SOLVERS)} (auto: lu below {AUTO_DOFS:,} unknowns, gmres "
+                        "above with lu for a solve whose Krylov iterations fail; lu: robust, small meshes; "
+                        "gmres: large meshes, indefinite tangents; cg: pre-peak only)")
     p.add_argument("--line-search", default="bt",
                    help=f"Newton line search, one of {', '.join(LINE_SEARCHES)} (bt: backtracking on the "
                         "residual norm; cp: critical point of the residual along the step, can leave a "

@@ -6,6 +6,9 @@ Jacobian defaults to `ufl.derivative` of the residual (the consistent tangent). 
 (`assemble_residual`, `assemble_internal_force`, `assemble_tangent`, `create_ksp`), so solvers that add
 unknowns (`rockfrac_fx.bordered`) are built on it rather than on its internals. Linear solvers:
 
+- ``"auto"`` (the default): ``"lu"`` below AUTO_DOFS unknowns, ``"gmres"`` above, and a solve whose
+  Krylov iterations fail (the ill-conditioned tangents beside near-void cut cells) is retried with
+  ``"lu"`` (docs/linear_solvers.md measures where the two cross);
 - ``"lu"``: MUMPS direct solve, robust for indefinite softening tangents and small meshes;
 - ``"cg"``: CG + GAMG with the rigid-body near-nullspace, for symmetric positive definite tangents;
 - ``"gmres"``: GMRES + GAMG, for the indefinite tangents past the peak of a softening law.
@@ -13,7 +16,9 @@ unknowns (`rockfrac_fx.bordered`) are built on it rather than on its internals. 
 
 from __future__ import annotations
 
+import contextlib
 import itertools
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -25,7 +30,8 @@ from rockfrac_fx import compat
 from rockfrac_fx.state import State
 from rockfrac_fx.validate import check_choice
 
-LINEAR_SOLVERS = ("lu", "cg", "gmres")
+LINEAR_SOLVERS = ("auto", "lu", "cg", "gmres")
+AUTO_DOFS = 20_000     # "auto": MUMPS below this many unknowns, GMRES + GAMG above
 LINE_SEARCHES = ("bt", "cp", "l2", "basic")
 _prefix_counter = itertools.count()
 
@@ -34,7 +40,7 @@ _prefix_counter = itertools.count()
 class SolverOptions:
     """Newton and linear-solver settings: every one trades speed for accuracy or robustness."""
 
-    linear_solver: str = "lu"
+    linear_solver: str = "auto"
     rtol: float = 1e-9          # Newton relative residual tolerance
     atol: float = 0.0           # Newton absolute residual tolerance [force]; never below the
     #                             round-off floor atol_scale × (largest initial residual seen so far)
@@ -118,12 +124,22 @@ class NewtonSolver:
         self.x = compat.petsc_vec(u).duplicate()
         self.prefix = prefix or f"rockfrac_{next(_prefix_counter)}_"
         self.force_scale = 0.0
-        if self.options.linear_solver != "lu":
+        self.linear = self._resolve(self.options.linear_solver)
+        if self.linear != "lu":
             self.A.setNearNullSpace(compat.rigid_body_modes(u.function_space))
-        self._set_options()
+        self._set_options(self.linear)
         self.snes = self._create_snes()
+        self.fallbacks = 0           # solves retried with MUMPS after their Krylov solve failed
 
-    def _set_options(self) -> None:
+    def _resolve(self, kind: str) -> str:
+        """The linear solver a choice stands for on this problem ("auto": by the number of unknowns)."""
+        if kind != "auto":
+            return kind
+        imap = self.u.function_space.dofmap.index_map
+        size = imap.size_global * self.u.function_space.dofmap.index_map_bs
+        return "lu" if size < AUTO_DOFS else "gmres"
+
+    def _set_options(self, linear: str) -> None:
         o = self.options
         settings = {
             "snes_type": "newtonls",
@@ -135,15 +151,15 @@ class NewtonSolver:
             "snes_error_if_not_converged": False,
             "ksp_error_if_not_converged": False,
         }
-        if o.linear_solver == "lu":
+        if linear == "lu":
             settings |= {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
         else:
             settings |= {
-                "ksp_type": o.linear_solver, "ksp_rtol": o.ksp_rtol, "ksp_atol": 0.0, "ksp_max_it": 2000,
+                "ksp_type": linear, "ksp_rtol": o.ksp_rtol, "ksp_atol": 0.0, "ksp_max_it": 2000,
                 "ksp_norm_type": "unpreconditioned", "pc_type": "gamg", "mg_levels_ksp_type": "chebyshev",
                 "mg_levels_pc_type": "jacobi", "pc_gamg_coarse_eq_limit": 1000,
             }
-            if o.linear_solver == "gmres":
+            if linear == "gmres":
                 settings |= {"ksp_gmres_restart": 200}
         opts = PETSc.Options()
         for key, value in settings.items():
@@ -184,11 +200,36 @@ class NewtonSolver:
         return self.a_secant if secant and self.has_secant else self.a
 
     def create_ksp(self) -> PETSc.KSP:
-        """A linear solver configured like the one inside SNES (same options prefix)."""
+        """A linear solver configured like the one inside SNES (same options prefix; call its
+        setFromOptions again to follow a fallback, `use_linear`)."""
         ksp = PETSc.KSP().create(self.comm)
         ksp.setOptionsPrefix(self.prefix)
         ksp.setFromOptions()
         return ksp
+
+    def use_linear(self, linear: str) -> None:
+        """Switch the linear solver of this problem's prefix (the SNES's KSP follows at once)."""
+        if linear != self.linear:
+            self.linear = linear
+            self._set_options(linear)
+            self.snes.setFromOptions()
+            self.snes.getKSP().setFromOptions()
+
+    @contextlib.contextmanager
+    def direct(self) -> Iterator[None]:
+        """MUMPS for the solves inside the block (the fallback of "auto"), then the chosen solver."""
+        chosen = self.linear
+        self.fallbacks += 1
+        self.use_linear("lu")
+        try:
+            yield
+        finally:
+            self.use_linear(chosen)
+
+    @property
+    def falls_back(self) -> bool:
+        """Whether a failed Krylov solve is retried with MUMPS ("auto" above AUTO_DOFS)."""
+        return self.options.linear_solver == "auto" and self._resolve("auto") != "lu"
 
     def observe_force(self, norm: float) -> None:
         """Raise the force scale (the round-off floor of the absolute tolerance) to `norm`."""
@@ -238,7 +279,19 @@ class NewtonSolver:
 
         max_iterations and secant apply to this solve only (the stepper's last-resort jump). Secant
         iterations take full steps (line search "basic"): a fixed-point iteration on the secant
-        stiffness, which finds the post-snap-back equilibrium where damped Newton stalls."""
+        stiffness, which finds the post-snap-back equilibrium where damped Newton stalls. With "auto"
+        a solve whose Krylov iterations fail is redone from its start with MUMPS."""
+        start = compat.petsc_vec(self.u).copy()
+        result = self._solve(max_iterations, secant)
+        if result.reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE and self.falls_back:
+            start.copy(compat.petsc_vec(self.u))
+            self.u.x.scatter_forward()
+            with self.direct():
+                result = self._solve(max_iterations, secant)
+        start.destroy()
+        return result
+
+    def _solve(self, max_iterations: int | None, secant: bool) -> SolveResult:
         compat.petsc_vec(self.u).copy(self.x)
         self._use_secant = secant and self.has_secant
         if self._use_secant:

@@ -145,3 +145,27 @@ def test_line_search_option_reaches_snes_and_solves(comm, line_search):
         reference.set_load(k / 16)
         assert reference.solver.solve().converged
     assert scene.reactions()[0] == pytest.approx(reference.reactions()[0], rel=1e-7)
+
+
+def test_auto_linear_solver_picks_by_size_and_falls_back_to_lu(comm, monkeypatch):
+    """"auto" is MUMPS below AUTO_DOFS unknowns and GMRES + GAMG above; a solve whose Krylov iterations
+    fail (here: one GMRES iteration allowed) is redone from its start with MUMPS, once, and reaches the
+    answer of a plain LU solve (the problem is linear: one Newton iteration each, equal to round-off
+    of two direct solves, 1e-10)."""
+    from petsc4py import PETSc
+
+    from rockfrac_fx import solver
+
+    small = tension_scene(comm, Elastic(E, NU))
+    assert small.newton.linear == "lu"
+    monkeypatch.setattr(solver, "AUTO_DOFS", 10)
+    large = tension_scene(comm, Elastic(E, NU), SolverOptions(ksp_rtol=1e-14))
+    assert large.newton.linear == "gmres" and large.newton.falls_back
+    PETSc.Options().setValue(large.newton.prefix + "ksp_max_it", 1)
+    large.newton.snes.getKSP().setFromOptions()
+    large.set_load(1.0)
+    result = large.solver.solve()
+    assert result.converged and large.newton.fallbacks == 1 and large.newton.linear == "gmres"
+    small.set_load(1.0)
+    assert small.solver.solve().converged
+    assert large.reactions()[0] == pytest.approx(small.reactions()[0], rel=1e-10)
