@@ -33,8 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENES = {
     "bar": ("weak_layer_bar.py", []),
     "demo": ("demo_notched_tension.py", []),
-    "case 1, 6×10×14": ("two_horizontal_cracks.py", ["--nodes", "6", "10", "14"]),
-    "case 1, 8×14×20": ("two_horizontal_cracks.py", ["--nodes", "8", "14", "20"]),
+    "case 1 6×10×14": ("two_horizontal_cracks.py", ["--nodes", "6", "10", "14"]),
+    "case 1 8×14×20": ("two_horizontal_cracks.py", ["--nodes", "8", "14", "20"]),
 }
 CONTROLS = ("displacement", "dissipation")
 
@@ -117,26 +117,32 @@ def main() -> None:
     p.add_argument("--docs", default=str(ROOT / "docs"))
     p.add_argument("--results", default=str(ROOT / "bench" / "results"))
     p.add_argument("--budget", type=float, default=1800.0, help="wall-time budget per run [s]")
-    p.add_argument("--scenes", default=",".join(SCENES),
-                   help="comma-separated subset of: " + ", ".join(SCENES))
+    p.add_argument("--scenes", default=";".join(SCENES),
+                   help="semicolon-separated subset of: " + "; ".join(SCENES))
+    p.add_argument("--resume", action="store_true", help="keep the scenes the JSON already holds")
     p.add_argument("--report", default=None, help="re-render the markdown and figure from this JSON, no runs")
     args = p.parse_args()
+    saved = Path(args.results) / "path_following.json"
     if args.report is not None:
         results = json.loads(Path(args.report).read_text())
     else:
-        results = {}
+        # a scene already in the JSON is kept (a long benchmark can be resumed scene by scene)
+        results = json.loads(saved.read_text()) if args.resume and saved.exists() else {}
         (ROOT / "results").mkdir(exist_ok=True)     # inside the repository: the stack's root filesystem
-        with tempfile.TemporaryDirectory(dir=ROOT / "results") as tmp:
-            for scene in args.scenes.split(","):
-                script, extra = SCENES[scene]
-                results[scene] = {}
-                for control in CONTROLS:
-                    out = Path(tmp) / f"{scene}-{control}".replace(" ", "_").replace(",", "")
-                    results[scene][control] = run(script, [*extra, "--control", control], out, args.budget)
-                    r = results[scene][control]
-                    print(scene, control, {k: r[k] for k in ("exit", "steps", "wall_s", "end")}, flush=True)
         Path(args.results).mkdir(parents=True, exist_ok=True)
-        (Path(args.results) / "path_following.json").write_text(json.dumps(results, indent=1))
+        with tempfile.TemporaryDirectory(dir=ROOT / "results") as tmp:
+            for scene in args.scenes.split(";"):
+                if scene in results:
+                    continue
+                script, extra = SCENES[scene]
+                runs = {}
+                for control in CONTROLS:
+                    out = Path(tmp) / f"{scene}-{control}".replace(" ", "_")
+                    runs[control] = run(script, [*extra, "--control", control], out, args.budget)
+                    r = runs[control]
+                    print(scene, control, {k: r[k] for k in ("exit", "steps", "wall_s", "end")}, flush=True)
+                results[scene] = runs
+                saved.write_text(json.dumps(results, indent=1))
     render(results, Path(args.docs))
 
 

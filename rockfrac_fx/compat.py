@@ -6,6 +6,8 @@ this module.
 
 from __future__ import annotations
 
+import os
+
 import basix.ufl
 import dolfinx
 import dolfinx.fem.petsc
@@ -142,8 +144,18 @@ def cell_vertex_coordinates(domain: mesh.Mesh) -> np.ndarray:
     return x[dofmap]
 
 
+def deterministic_partitioning() -> None:
+    """Make the mesh partitioner (PT-Scotch) single-threaded unless the user chose otherwise. With
+    threads its partition changes from run to run, and with it the order of every parallel sum: two
+    runs on the same ranks would agree only to round-off, which a Newton iteration count or a cut
+    decision can turn into different steps. Single-threaded it is the same every run."""
+    os.environ.setdefault("SCOTCH_PTHREAD_NUMBER", "1")
+
+
 def create_mesh(comm: MPI.Comm, cells: np.ndarray, points: np.ndarray) -> mesh.Mesh:
-    """Distributed P1 tetrahedral mesh from global arrays given on rank 0 (other ranks may pass empty)."""
+    """Distributed P1 tetrahedral mesh from global arrays given on rank 0 (other ranks may pass empty),
+    partitioned deterministically."""
+    deterministic_partitioning()
     element = basix.ufl.element("Lagrange", "tetrahedron", 1, shape=(3,))
     domain = ufl.Mesh(element)
     return mesh.create_mesh(comm, cells, points, domain)
@@ -153,6 +165,7 @@ def model_to_mesh(model, comm: MPI.Comm, rank: int = 0, gdim: int = 3):
     """(mesh, cell_tags, facet_tags) from a gmsh model on `rank`."""
     from dolfinx.io import gmshio  # 0.10: dolfinx.io.gmsh, returns a MeshData
 
+    deterministic_partitioning()
     domain, cell_tags, facet_tags = gmshio.model_to_mesh(model, comm, rank, gdim=gdim)
     return domain, cell_tags, facet_tags
 
