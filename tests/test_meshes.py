@@ -312,3 +312,41 @@ def test_paper_gmsh_sizes():
     assert abs(cells - 57_153) <= 0.02 * 57_153 and abs(nodes - 11_015) <= 0.02 * 11_015
     cells, _ = _global_counts(prism_mesh(COMM))
     assert abs(cells - 142_480) <= 0.02 * 142_480
+
+
+PARTITION = """
+import hashlib, sys
+import numpy as np
+from mpi4py import MPI
+from meshes.box import box_mesh
+from rockfrac_fx import compat
+d = box_mesh(MPI.COMM_WORLD, (1.0, 1.5, 1.0), (8, 12, 8))
+owned = np.sort(compat.original_cell_index(d)[: compat.owned_cells(d)])
+keys = MPI.COMM_WORLD.gather(hashlib.sha1(owned.tobytes()).hexdigest(), root=0)
+if MPI.COMM_WORLD.rank == 0:
+    print(" ".join(keys))
+"""
+
+
+@pytest.mark.serial
+def test_two_runs_on_two_ranks_partition_the_mesh_alike(tmp_path):
+    """Three fresh 2-rank processes partition the same box alike, cell for cell on each rank: with
+    threads PT-Scotch's partition changed from run to run (and with it every parallel sum at
+    round-off), so compat runs it single-threaded."""
+    import shutil
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    script = tmp_path / "partition.py"
+    script.write_text(PARTITION)
+    env = dict(os.environ, PYTHONPATH=f"{root}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    env.pop("SCOTCH_PTHREAD_NUMBER", None)
+    outputs = []
+    for _ in range(3):
+        done = subprocess.run([shutil.which("mpirun") or "mpirun", "-n", "2", sys.executable, str(script)],
+                              cwd=root, env=env, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        outputs.append(done.stdout.split())
+    assert len(outputs[0]) == 2 and outputs[0][0] != outputs[0][1]
+    assert outputs[1] == outputs[0] and outputs[2] == outputs[0]
