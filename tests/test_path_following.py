@@ -173,3 +173,24 @@ def test_demo_path_on_all_ranks_equals_one_rank(comm):
     assert serial[-1][1] > serial[0][1] and "dissipation" in {r[0] for r in serial}
     peak = max(abs(r[2]) for r in serial)
     np.testing.assert_allclose([r[2] for r in parallel], [r[2] for r in serial], rtol=0, atol=1e-6 * peak)
+
+
+def test_restart_resumes_the_dissipation_controlled_path(traced, module_tmp):
+    """A run that checkpoints every 20 steps, restarted from its last checkpoint into a new directory,
+    redoes the steps after it as the uninterrupted run did: the checkpoint carries λ, Δτ, the mode and
+    the dissipation so far. Same steps and modes; λ, force and total dissipation to 1e-10 (the same
+    computation from the same state; LU)."""
+    _, reference, _ = traced
+    first, again = Path(module_tmp) / "bar_checkpointed", Path(module_tmp) / "bar_restarted"
+    assert bar.main([*BAR, "--checkpoint-every", "20", "--out", str(first)]) == 0
+    MPI.COMM_WORLD.barrier()
+    saved = json.loads((first / "checkpoint" / "state.json").read_text())
+    assert saved["parts"]["stepper"]["mode"] == "dissipation" and saved["step"] >= 20
+    assert bar.main([*BAR, "--restart", str(first), "--out", str(again)]) == 0
+    MPI.COMM_WORLD.barrier()
+    resumed = history(again)
+    after = [r for r in reference if int(r["step"]) > saved["step"]]
+    assert [r["step"] for r in resumed] == [r["step"] for r in after] and after
+    assert [r["control"] for r in resumed] == [r["control"] for r in after]
+    for name in ("lambda", "force", "dissipation_total"):
+        np.testing.assert_allclose(column(resumed, name), column(after, name), rtol=1e-10, err_msg=name)
