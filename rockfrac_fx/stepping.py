@@ -577,11 +577,15 @@ class LoadStepper:
                 self.on_step(record)
             elapsed = time.perf_counter() - t_start
             done = self.fraction - f_start
-            eta = elapsed * (1.0 - self.fraction) / done if done > 0 else math.nan
-            energy = f"  D {self.dissipated:.4g} J" if new is not None else ""
+            # past the peak λ may fall: the reaction's fall towards end_force_fraction is the progress
+            eta = f"ETA {elapsed * (1.0 - self.fraction) / done:6.1f} s" if done > 0 else "ETA —"
+            energy = ""
+            if new is not None:
+                share = abs(new[0]) / max(self.peak_force, 1e-300)
+                energy = f"  D {self.dissipated:.4g} J  F/F_peak {share:.3f}"
             self.log(f"step {self.step:4d}  {step.mode:11s} λ {self.fraction:.5g} ({record.load:.4g})  "
                      f"Newton {out.iterations:2d}  KSP {out.linear:4d}  changed {out.changes:3d}{energy}  "
-                     f"ETA {eta:6.1f} s")
+                     f"{eta}")
             if new is not None and o.end_force_fraction > 0 and self.peak_force > 0 \
                     and abs(new[0]) < o.end_force_fraction * self.peak_force:
                 report.completed, report.end = True, "separated"
