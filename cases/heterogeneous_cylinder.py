@@ -9,10 +9,8 @@ uniform. The top face moves down by Δd = 3.55e-3 mm per step. Cells whose damag
 the element partition method along their Mohr–Coulomb plane (shear) or normal to the most tensile
 principal stress (tension), and their faces carry contact (frictionless by default, Coulomb with
 `--friction`). The paper shows scattered damage in the weak cells, crack initiation near step 175 (d =
-0.621 mm), then a very short, brittle rupture along a shear fault. Measured on coarse meshes
-(docs/case_heterogeneous_cylinder.md): scattered damage, the peak near step 200 at 0.47–0.48 σ_c
-(2.5k–7.9k tets), and a two-step rupture that shatters the middle of the specimen rather than one clean
-fault.
+0.621 mm), then a very short, brittle rupture along a shear fault; what our runs show is measured in
+docs/case_heterogeneous_cylinder.md.
 
 Choices where the paper is silent (all options):
 * platens: frictionless rollers (top and bottom hold u_z only; one base vertex pinned in x and y and a
@@ -22,9 +20,8 @@ Choices where the paper is silent (all options):
   same Weibull multiplier as σ_c (a weak cell is weak in both); tension onset by stress (the Mohr–Coulomb
   tension cut-off): by strain, the Poisson strain of uniaxial compression would fail every cell in
   tension at σ_t/ν = 20 MPa, before any shear;
-* steps: 300 (d = 1.065 mm, mean strain 5.3e-4 = 0.78 σ_c/E): the heterogeneous specimen peaks at about
-  half of σ_c (step ~198, d = 0.70 mm on a 2.5k-tet mesh; docs/case_heterogeneous_cylinder.md), so 300
-  steps pass the peak with a margin;
+* steps: 300 (d = 1.065 mm, mean strain 5.3e-4 = 0.78 σ_c/E): the heterogeneous specimen peaks well
+  below σ_c (docs/case_heterogeneous_cylinder.md), so 300 steps pass the peak with a margin;
 * a cut cell keeps `--residual-bulk` = 1e-2 of its bulk stiffness: with 1e-6 (the element partition
   default) or 1e-3 the re-solve of the rupture step diverges (DIVERGED_MAX_IT) and the run stops two
   steps past the peak; with 1e-2 it goes on through the rupture (the ruptured specimen carries ~0.3 %
