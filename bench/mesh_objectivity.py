@@ -165,7 +165,21 @@ def render(results: dict, docs: Path) -> None:
         lines.append(f"\nSpread over the meshes, {'paper' if energy is None else 'G_f'}: peak force "
                      f"{100 * spread(r['peak_force'] for r in rows):.1f} %, energy per crack area "
                      f"{100 * spread(r['dissipation_per_area'] for r in rows):.1f} %.")
-    lines += ["", "![against the cell size](mesh_objectivity.png)", ""]
+    lines += ["", "![against the cell size](mesh_objectivity.png)", "",
+              "## Reading", "",
+              "- With the paper's law the energy a crack dissipates per unit area is proportional to the "
+              "cell size (the bar's layer halves with each halving of h; the demo's falls with h), as the "
+              "crack band argument says: a band one cell wide dissipates the law's energy density times "
+              "its width.",
+              "- With G_f the energy per crack area depends much less on the mesh, but it is not constant: "
+              "the branch before each bond's peak is the paper's on every mesh, so a band still dissipates "
+              "h × its pre-peak energy density on top of the stretched part (docs/design.md §3), and the "
+              "mode I paths of these scenes are not the triaxial tension the stretch is calibrated on, so "
+              "the energy per area is G_f times a path factor, not G_f. Both parts converge as h falls; "
+              "neither vanishes at these sizes.",
+              "- A run marked other than `separated` was forced through a step (explicit breaking or a "
+              "secant jump, `unstable_steps` in its summary): its dissipated energy counts the energy a "
+              "jump released at once and is not comparable.", ""]
     (docs / "mesh_objectivity.md").write_text("\n".join(lines))
 
 
