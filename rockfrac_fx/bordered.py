@@ -60,7 +60,7 @@ class LoadParameter(Protocol):
         """The size of the load μ applies at the current state (f: the internal force F(u; φ_i) of
         every dof): the scale of the equilibrium residual."""
 
-    def work(self, f: PETSc.Vec) -> tuple[float, float]:
+    def work(self) -> tuple[float, float]:
         """The work-conjugate pair (a, b) at the current state: the external work increment is a db."""
 
     def work_gradient(self, ga: PETSc.Vec, gb: PETSc.Vec) -> tuple[float, float]:
@@ -70,8 +70,8 @@ class LoadParameter(Protocol):
 class Constraint(Protocol):
     """g(u, μ) = 0, the equation that fixes μ."""
 
-    def value(self, f: PETSc.Vec) -> float:
-        """g at the current state (f: the internal force of every dof)."""
+    def value(self) -> float:
+        """g at the current state."""
 
     def gradient(self, g_u: PETSc.Vec) -> float:
         """∂g/∂u into g_u (every dof); returns ∂g/∂μ."""
@@ -79,9 +79,9 @@ class Constraint(Protocol):
     def scale(self) -> float:
         """The magnitude g is measured against: |g| ≤ rtol × scale has converged."""
 
-    def determines(self, step: float, value: float, derivative: float, g_mu: float) -> bool:
-        """Whether g fixes μ near the start of a solve, given the first update `step` of μ from `value`,
-        dg/dμ along the path and ∂g/∂μ (False: the solve stops, `BorderedNewton.undetermined`)."""
+    def determines(self, derivative: float, g_mu: float) -> bool:
+        """Whether g fixes μ near the start of a solve, given dg/dμ along the path and ∂g/∂μ there
+        (False: the solve stops, `BorderedNewton.undetermined`)."""
 
 
 class DisplacementLoad:
@@ -131,7 +131,7 @@ class DisplacementLoad:
         """R = F(u; ŵ) [J per unit λ] at the current u."""
         return compat.assemble_scalar(self.R, self.newton.comm)
 
-    def work(self, f: PETSc.Vec) -> tuple[float, float]:
+    def work(self) -> tuple[float, float]:
         return self.reaction(), self.get()
 
     def work_gradient(self, ga: PETSc.Vec, gb: PETSc.Vec) -> tuple[float, float]:
@@ -183,7 +183,7 @@ class PressureLoad:
         """V = bᵀu, the pressurised opening volume at the current u (with this solve's b)."""
         return float(self.b.dot(compat.petsc_vec(self.newton.u)))
 
-    def work(self, f: PETSc.Vec) -> tuple[float, float]:
+    def work(self) -> tuple[float, float]:
         return self.get(), self.volume()
 
     def work_gradient(self, ga: PETSc.Vec, gb: PETSc.Vec) -> tuple[float, float]:
@@ -200,7 +200,7 @@ class VolumeConstraint:
         self.load = load
         self.target = 0.0
 
-    def value(self, f: PETSc.Vec) -> float:
+    def value(self) -> float:
         return self.load.volume() - self.target
 
     def gradient(self, g_u: PETSc.Vec) -> float:
@@ -210,7 +210,7 @@ class VolumeConstraint:
     def scale(self) -> float:
         return max(abs(self.target), 1e-300)
 
-    def determines(self, step: float, value: float, derivative: float, g_mu: float) -> bool:
+    def determines(self, derivative: float, g_mu: float) -> bool:
         return True           # the compliance bᵀK⁻¹b vanishes only at a volume turning point
 
 
@@ -234,13 +234,13 @@ class DissipationConstraint:
         self.a0, self.b0 = start
         self.amount = amount
 
-    def dissipated(self, f: PETSc.Vec) -> float:
+    def dissipated(self) -> float:
         """½(a₀ b − b₀ a) at the current state."""
-        a, b = self.load.work(f)
+        a, b = self.load.work()
         return 0.5 * (self.a0 * b - self.b0 * a)
 
-    def value(self, f: PETSc.Vec) -> float:
-        return self.dissipated(f) - self.amount
+    def value(self) -> float:
+        return self.dissipated() - self.amount
 
     def gradient(self, g_u: PETSc.Vec) -> float:
         if self._ga is None:
@@ -256,7 +256,7 @@ class DissipationConstraint:
         equilibrium residual, in energy."""
         return max(abs(self.amount), 0.5 * abs(self.a0 * self.b0), 1e-300)
 
-    def determines(self, step: float, value: float, derivative: float, g_mu: float) -> bool:
+    def determines(self, derivative: float, g_mu: float) -> bool:
         """dg/dμ along the path, `derivative` = ½(a₀ − b₀ da/dμ), over ∂g/∂μ = `g_mu` = ½ a₀ is
         1 − (tangent/secant stiffness of the path): in an elastic state (no bond loading on, every one
         unloaded or intact) it vanishes, the first update has no bound and no dissipation can be
@@ -294,11 +294,6 @@ class BorderedNewton:
         self.undetermined = False         # the last solve stopped at once: g does not fix μ there
         self.max_backtracks = max_backtracks
 
-    def internal_force(self) -> PETSc.Vec:
-        """F(u; φ_i) for every dof at the current u (the vector the constraints read)."""
-        self.newton.assemble_internal_force(self.f)
-        return self.f
-
     def _tangent_form(self, secant: bool) -> fem.Form:
         if secant or self._tangent_ufl is None:
             return self.newton.tangent_form(secant)
@@ -311,7 +306,7 @@ class BorderedNewton:
         self.newton.assemble_internal_force(self.f)
         self.f.copy(self.r)
         compat.zero_dirichlet_rows(self.r, self.newton.bcs)
-        return float(self.r.norm()), self.constraint.value(self.f), self.load.load_norm(self.f)
+        return float(self.r.norm()), self.constraint.value(), self.load.load_norm(self.f)
 
     def _move(self, x0: PETSc.Vec, mu0: float, dmu: float, alpha: float) -> None:
         """(u, μ) = (u₀, μ₀) + α (z₁ + Δμ t, Δμ), with the Dirichlet values exactly those of μ."""
@@ -398,8 +393,7 @@ class BorderedNewton:
                 reason = _REASON.DIVERGED_LINEAR_SOLVE
                 break
             dmu = -(g + self.g_u.dot(self.z1)) / self.derivative
-            mu = self.load.get()
-            if iterations == 0 and not self.constraint.determines(dmu, mu, self.derivative, g_mu):
+            if iterations == 0 and not self.constraint.determines(self.derivative, g_mu):
                 self.undetermined = True
                 reason = _REASON.DIVERGED_INNER      # the constraint does not determine μ here
                 break

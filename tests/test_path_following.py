@@ -141,7 +141,7 @@ def test_constraint_gradient_matches_finite_differences(comm):
         x0.copy(x)
         x.axpy(sign * step, delta)
         scene.u.x.scatter_forward()
-        values.append(path.constraint.value(None))
+        values.append(path.constraint.value())
     fd = (values[0] - values[1]) / (2 * step)
     exact = g_u.dot(delta)
     assert fd == pytest.approx(exact, rel=1e-6)
