@@ -86,28 +86,35 @@ def test_displacement_control_stops_or_jumps_at_the_turning_point(module_tmp, cl
         assert closed_form.distance(u[step - 1], force[step - 1]) > 0.05
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.size == 1, reason="compares COMM_WORLD with COMM_SELF: needs ranks")
-def test_parallel_path_equals_serial(comm):
-    """The bar on all ranks and on one (COMM_SELF, in the same process) with Δτ not adapted to the
-    Newton iterations (an iteration count can differ by one between runs whose residuals differ at
-    round-off, and then so would the steps): the same steps and modes, the reactions and the
-    dissipation equal to 1e-6 of the peak and of the total (LU on both; Newton's rtol 1e-9 amplified
-    by the softening layer's conditioning)."""
+def on_all_ranks_and_one(comm, module, argv: list[str], steps: int, record) -> tuple[list, list]:
+    """The case `module`'s scene on `comm` and on COMM_SELF (in this process), stepped `steps` times
+    under its path options with Δτ not adapted to the Newton iterations (an iteration count can differ
+    by one between runs whose residuals differ at round-off, and then so would the steps);
+    record(stepper record, scene) per step. Returns (rows on comm, rows on COMM_SELF)."""
     from dataclasses import replace
 
     from rockfrac_fx.cli import stepper_options
     from rockfrac_fx.stepping import LoadStepper
 
-    args = bar.parser().parse_args([*BAR, "--out", "unused"])
+    args = module.parser().parse_args([*argv, "--out", "unused"])
     runs = []
     for c in (comm, MPI.COMM_SELF):
-        scene = bar.build(args, c)
+        scene = module.build(args, c)
         rows = []
         options = replace(stepper_options(args, path=True), adapt=False)
-        LoadStepper(scene, options, on_step=lambda r, s=scene, out=rows: out.append(
-            (r.control, r.fraction, s.reactions()[0], r.dissipation_total))).run(max_steps=60)
+        LoadStepper(scene, options, on_step=lambda r, s=scene, out=rows: out.append(record(r, s))).run(
+            max_steps=steps)
         runs.append(rows)
-    parallel, serial = runs
+    return runs[0], runs[1]
+
+
+@pytest.mark.parallel
+def test_parallel_path_equals_serial(comm):
+    """The bar on all ranks and on one (`on_all_ranks_and_one`): the same steps and modes, the
+    reactions and the dissipation equal to 1e-6 of the peak and of the total (LU on both; Newton's
+    rtol 1e-9 amplified by the softening layer's conditioning)."""
+    parallel, serial = on_all_ranks_and_one(comm, bar, BAR, 60, lambda r, s: (
+        r.control, r.fraction, s.reactions()[0], r.dissipation_total))
     assert [r[0] for r in parallel] == [r[0] for r in serial] and "dissipation" in {r[0] for r in serial}
     peak = max(abs(r[2]) for r in serial)
     np.testing.assert_allclose([r[2] for r in parallel], [r[2] for r in serial], rtol=0, atol=1e-6 * peak)
@@ -153,22 +160,10 @@ def test_demo_path_on_all_ranks_equals_one_rank(comm):
     40 steps — past the peak, through cuts and mode switches: on all ranks and on COMM_SELF the same
     modes and cut cells step by step, and the reactions equal to 1e-6 of the peak (LU on both; a cut's
     normal follows the strain of a near-void cell, which round-off moves most)."""
-    from dataclasses import replace
-
     from cases import demo_notched_tension as demo
-    from rockfrac_fx.cli import stepper_options
-    from rockfrac_fx.stepping import LoadStepper
 
-    args = demo.parser().parse_args(["--nodes", "5", "5", "9", "--out", "unused"])
-    runs = []
-    for c in (comm, MPI.COMM_SELF):
-        scene = demo.build(args, c)
-        rows = []
-        options = replace(stepper_options(args, path=True), adapt=False)
-        LoadStepper(scene, options, on_step=lambda r, s=scene, out=rows: out.append(
-            (r.control, s.epm.cells.count(), s.reactions()[0]))).run(max_steps=40)
-        runs.append(rows)
-    parallel, serial = runs
+    parallel, serial = on_all_ranks_and_one(comm, demo, ["--nodes", "5", "5", "9"], 40, lambda r, s: (
+        r.control, s.epm.cells.count(), s.reactions()[0]))
     assert [r[:2] for r in parallel] == [r[:2] for r in serial]
     assert serial[-1][1] > serial[0][1] and "dissipation" in {r[0] for r in serial}
     peak = max(abs(r[2]) for r in serial)
