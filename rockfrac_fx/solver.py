@@ -9,7 +9,11 @@ unknowns (`rockfrac_fx.bordered`) are built on it rather than on its internals. 
 - ``"auto"`` (the default): ``"lu"`` below AUTO_DOFS unknowns, ``"gmres"`` above, and a solve whose
   Krylov iterations fail (the ill-conditioned tangents beside near-void cut cells) is retried with
   ``"lu"`` (docs/linear_solvers.md measures where the two cross);
-- ``"lu"``: MUMPS direct solve, robust for indefinite softening tangents and small meshes;
+- ``"lu"``: MUMPS direct solve, robust for indefinite softening tangents and small meshes. On several
+  ranks every rank factorises the whole matrix sequentially (PETSc's redundant preconditioner):
+  MUMPS's own parallel factorisation assigns work to processes by their load at run time, so two runs
+  of the same problem differ at round-off, and after a cut that can change the step sequence
+  (docs/design.md §7);
 - ``"cg"``: CG + GAMG with the rigid-body near-nullspace, for symmetric positive definite tangents;
 - ``"gmres"``: GMRES + GAMG, for the indefinite tangents past the peak of a softening law.
 """
@@ -153,6 +157,9 @@ class NewtonSolver:
         }
         if linear == "lu":
             settings |= {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+            if self.comm.size > 1:   # reproducible: one sequential factorisation of the whole matrix per rank
+                settings |= {"pc_type": "redundant", "redundant_pc_type": "lu",
+                             "redundant_pc_factor_mat_solver_type": "mumps"}
         else:
             settings |= {
                 "ksp_type": linear, "ksp_rtol": o.ksp_rtol, "ksp_atol": 0.0, "ksp_max_it": 2000,
