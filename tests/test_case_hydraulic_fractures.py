@@ -121,16 +121,11 @@ def test_propagation_after_breakdown_stays_physical(injected, module_tmp):
 
 def test_volume_control_restarts_with_its_pressure(history, injected, module_tmp):
     """A restart from the last checkpoint (every 7 steps: step 7, or 14 where the stepper cut back on
-    the way) redoes the steps after it as the uninterrupted run did (its history holds the new steps):
-    the same steps, the same pressures and volumes (1e-9: Newton's rtol from the same state), the same
-    compliance (1e-4: it is that of the last Newton iterate before convergence, off by about √rtol) and
-    the same mechanism flag — the pressure, the reference compliance and the flag are part of the
-    checkpoint. Serially every step after the checkpoint agrees. On 2 ranks the solves are not
-    bit-reproducible (parallel LU), and after a cut the tangent is ill-conditioned enough for one
-    run to converge where the other cuts back (seen: 10 against 11 steps). There the comparison covers
-    the steps up to where the step sequences part, at least the first one after the checkpoint, and
-    from the first step that cuts on it holds the values to 1e-4: a new cut's normal follows the strain
-    of a near-void cell, fixed only to ~1e-3 by Newton's rtol (as in test_epm's serial/parallel test)."""
+    the way) redoes every step after it as the uninterrupted run did (its history holds the new steps):
+    the same steps and cuts, the same pressures, volumes and compliances (1e-12: the checkpoint holds
+    the displacement, the bond history, the cut cells, the pressure, the reference compliance and the
+    force scale exactly, and the solves are reproducible on any rank count — solver.py, "lu"), and the
+    same mechanism flag."""
     first = Path(module_tmp) / "hydraulic_fractures_volume"
     out = Path(module_tmp) / "hydraulic_fractures_volume_restart"
     assert main([*volume_args(history), "--restart", str(first), "--out", str(out)]) == 0
@@ -139,18 +134,10 @@ def test_volume_control_restarts_with_its_pressure(history, injected, module_tmp
     saved = checkpoint.read_state(first / "checkpoint")["step"]
     after = injected[injected["step"] > saved]
     assert len(after) >= 1, "the checkpoint should precede the last step"
-    n = min(len(again), len(after))
-    same = np.isclose(again["load"][:n], after["load"][:n], rtol=1e-12, atol=0)
-    common = n if same.all() else int(np.argmin(same))
-    if MPI.COMM_WORLD.size == 1:
-        np.testing.assert_array_equal(again["step"], after["step"])
-    assert common >= 1
-    again, after = again[:common], after[:common]
-    cut = np.cumsum(after["changes"]) > 0 if MPI.COMM_WORLD.size > 1 else np.zeros(common, dtype=bool)
-    for column, rtol in (("load", 1e-12), ("pressure", 1e-9), ("volume_lower", 1e-9),
-                         ("volume_middle", 1e-9), ("compliance_growth", 1e-4)):
-        for rows, tol in ((~cut, rtol), (cut, max(rtol, 1e-4))):
-            np.testing.assert_allclose(again[column][rows], after[column][rows], rtol=tol, err_msg=column)
+    for column in ("step", "newton_iterations", "cutbacks", "changes", "cut_cells"):
+        np.testing.assert_array_equal(again[column], after[column], err_msg=column)
+    for column in ("load", "pressure", "volume_lower", "volume_middle", "compliance_growth"):
+        np.testing.assert_allclose(again[column], after[column], rtol=1e-12, err_msg=column)
     flags = [json.loads((d / "summary.json").read_text())["mechanism"] for d in (first, out)]
     assert flags[0] == flags[1]
 
