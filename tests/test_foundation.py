@@ -169,3 +169,31 @@ def test_auto_linear_solver_picks_by_size_and_falls_back_to_lu(comm, monkeypatch
     small.set_load(1.0)
     assert small.solver.solve().converged
     assert large.reactions()[0] == pytest.approx(small.reactions()[0], rel=1e-10)
+
+
+@pytest.mark.parallel
+def test_direct_solves_are_reproducible(comm):
+    """Two runs on the same ranks must take the same steps, so a factorisation of the same assembled
+    matrix must give the same solution bit for bit every time. MUMPS's parallel factorisation does not
+    (it distributes fronts by the processes' load at run time: seen 3e-17–1e-16 apart between solves
+    of one elastic system on 2 ranks); "lu" factorises redundantly, sequential MUMPS on every rank."""
+    domain = unit_cube(comm, 12)
+    fixed = [Fixed(Face("zmin"), (0, 1, 2))]
+    scene = Scene(domain, Elastic(E, NU), fixed, [Displacement(Face("zmax"), 2, 1e-4)],
+                  SolverOptions(linear_solver="lu"))
+    scene.set_load(1.0)
+    newton = scene.newton
+    newton.assemble_tangent(newton.A)
+    newton.assemble_residual(newton.b)
+    solutions = []
+    for _ in range(4):
+        ksp = newton.create_ksp()
+        ksp.setOperators(newton.A)
+        x = newton.b.duplicate()
+        ksp.solve(newton.b, x)
+        solutions.append(x.getArray().copy())
+        ksp.destroy()
+        x.destroy()
+    assert np.abs(solutions[0]).max() > 0
+    for x in solutions[1:]:
+        np.testing.assert_array_equal(x, solutions[0])
