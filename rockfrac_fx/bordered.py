@@ -35,7 +35,7 @@ from petsc4py import PETSc
 
 from rockfrac_fx import compat
 from rockfrac_fx.loading import BoundaryConditions
-from rockfrac_fx.solver import NewtonSolver, SolveResult
+from rockfrac_fx.solver import NewtonSolver, SolveResult, TangentForm
 
 _REASON = PETSc.SNES.ConvergedReason
 
@@ -272,12 +272,13 @@ class BorderedNewton:
     """Newton for r(u, μ) = 0, g(u, μ) = 0 (module docstring): two back-solves with one tangent per
     iteration, optionally a backtracking line search. Implements `rockfrac_fx.solver.Solver`.
 
-    tangent: the UFL tangent form to use instead of the Newton solver's (same residual, another
-    derivative where the law is not differentiable, e.g. `Material.loading_stress`); compiled at the
-    first solve. max_backtracks: halvings of the line search (0: full steps)."""
+    tangent: the tangent form to use instead of the Newton solver's (same residual, another
+    derivative where the law is not differentiable, e.g. `Material.loading_stress`), refreshed before
+    each assembly; compiled at the first solve. max_backtracks: halvings of the line search (0: full
+    steps)."""
 
     def __init__(self, newton: NewtonSolver, load: LoadParameter, constraint: Constraint,
-                 tangent: ufl.Form | None = None, max_backtracks: int = 0):
+                 tangent: TangentForm | None = None, max_backtracks: int = 0):
         self.newton = newton
         self._tangent_ufl = tangent
         self._tangent: fem.Form | None = None
@@ -294,11 +295,17 @@ class BorderedNewton:
         self.undetermined = False         # the last solve stopped at once: g does not fix μ there
         self.max_backtracks = max_backtracks
 
-    def _tangent_form(self, secant: bool) -> fem.Form:
+    def _assemble_tangent(self, secant: bool) -> fem.Form:
+        """The solve's tangent (or the secant operator) at the current state into the Newton solver's
+        matrix, Dirichlet rows and columns the identity; returns its form (for the load's rate)."""
+        n = self.newton
         if secant or self._tangent_ufl is None:
-            return self.newton.tangent_form(secant)
+            n.assemble_tangent(n.A, secant)
+            return n.tangent_form(secant)
         if self._tangent is None:
-            self._tangent = compat.form(self._tangent_ufl)
+            self._tangent = compat.form(self._tangent_ufl.form)
+        self._tangent_ufl.refresh()
+        compat.assemble_matrix(n.A, self._tangent, n.bcs)
         return self._tangent
 
     def _evaluate(self) -> tuple[float, float, float]:
@@ -369,8 +376,7 @@ class BorderedNewton:
             if iterations == max_iterations:
                 reason = _REASON.DIVERGED_MAX_IT
                 break
-            a = self._tangent_form(secant)
-            compat.assemble_matrix(A, a, n.bcs)
+            a = self._assemble_tangent(secant)
             self.ksp.setOperators(A, A)
             d = self.load.rate(a, self.q)
             self.r.scale(-1.0)

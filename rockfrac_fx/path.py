@@ -21,7 +21,7 @@ from dolfinx import fem
 from rockfrac_fx import compat
 from rockfrac_fx.bordered import BorderedNewton, DisplacementLoad, DissipationConstraint
 from rockfrac_fx.loading import BoundaryConditions
-from rockfrac_fx.solver import NewtonSolver
+from rockfrac_fx.solver import NewtonSolver, TangentForm
 
 # line-search halvings of the dissipation-controlled Newton (the bar with a weak layer: 45 steps with,
 # 332 without, for the same curve; docs/path_following.md)
@@ -40,7 +40,7 @@ class DissipationControl:
 
     def __init__(self, newton: NewtonSolver, boundary: BoundaryConditions, residual: ufl.Form,
                  test: ufl.Argument, law_dissipation: fem.Form | None = None,
-                 tangent: ufl.Form | None = None):
+                 tangent: TangentForm | None = None):
         self.load = DisplacementLoad(newton, boundary, residual, test)
         self.implicit = law_dissipation is not None
         self.constraint = DissipationConstraint(self.load, elastic_share=1e-3 if self.implicit else 0.0)

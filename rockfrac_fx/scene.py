@@ -1,8 +1,10 @@
 """A scene: mesh, material law, boundary conditions and the extra terms the physics needs.
 
 The scene builds the residual F(u; v) = ∫ b σ(ε(u)) : ε(v) dx + contact/pressure terms, its
-consistent tangent (and a secant operator where the law has one), the Dirichlet conditions following
-the load fraction, the step hooks (history, cutting) and the solvers the load stepper drives: Newton
+consistent tangent (and a secant operator where the law has one; where the law evaluates its stress
+per cell, `Material.cell_stress`, the Newton solver's residual and tangent read those fields, and
+the UFL residual serves the reactions and the path following's work terms), the Dirichlet conditions
+following the load fraction, the step hooks (history, cutting) and the solvers the load stepper drives: Newton
 at a prescribed load fraction, and, where displacements are driven, dissipation control
 (`rockfrac_fx.path`) or, where the cracks are pressurised and a fluid volume is injected, volume
 control (`rockfrac_fx.injection`). b is 1, or the residual bulk factor in cut cells. It holds only
@@ -23,7 +25,7 @@ from rockfrac_fx.loading import BoundaryConditions, Displacement, Fixed
 from rockfrac_fx.materials.base import Law
 from rockfrac_fx.materials.elastic import strain
 from rockfrac_fx.path import DissipationControl
-from rockfrac_fx.solver import NewtonSolver, Solver, SolverOptions
+from rockfrac_fx.solver import NewtonSolver, Solver, SolverOptions, TangentForm
 from rockfrac_fx.state import State, Stateful
 from rockfrac_fx.stepping import PathControl, StepHooks
 from rockfrac_fx.validate import ParameterError, check_finite_range
@@ -72,14 +74,19 @@ class Scene:
             F = F + extra
         self.residual = F
         self.boundary = BoundaryConditions(self.space, fixed, driven)
+        du = ufl.TrialFunction(self.space)
+        extra_tangents = [ufl.derivative(extra, self.u, du) for extra in extras]
         J_secant = None
         if self.material.secant is not None:      # laws with a secant operator: robust fallback
-            du = ufl.TrialFunction(self.space)
             J_secant = ufl.inner(bulk * self.material.secant(strain(du)), strain(self.v)) * self.dx
-            for extra in extras:
-                J_secant = J_secant + ufl.derivative(extra, self.u, du)
-        self.newton = NewtonSolver(F, self.u, self.boundary.bcs, solver_options, prefix=f"{name}_",
-                                   J_secant=J_secant)
+            J_secant = sum(extra_tangents, J_secant)
+        cell = self.material.cell_stress
+        F_newton, J = F, None                     # the form path: J = ufl.derivative(F)
+        if cell is not None:                      # the fast path: the bulk terms read per-cell fields
+            F_newton = sum(extras, bulk * cell.virtual_work(strain(self.v)) * self.dx)
+            J = sum(extra_tangents, bulk * cell.tangent_work(strain(du), strain(self.v)) * self.dx)
+        self.newton = NewtonSolver(F_newton, self.u, self.boundary.bcs, solver_options, prefix=f"{name}_",
+                                   J=J, J_secant=J_secant, fields=cell)
         self.solver: Solver = self.newton
         hooks: list[StepHooks] = [self.material.hooks]
         if self.epm is not None and self.epm.grow and self.material.cut_candidates is not None:
@@ -99,9 +106,12 @@ class Scene:
             law_dissipation = tangent = None
             if self.material.dissipation is not None:
                 law_dissipation = compat.form(bulk * self.material.dissipation * self.dx)
-            if self.material.loading_stress is not None:
+            if cell is not None and cell.loading_tangent is not None:
+                loading = bulk * cell.tangent_work(strain(du), strain(self.v), loading=True) * self.dx
+                tangent = TangentForm(sum(extra_tangents, loading), cell.update_loading_tangent)
+            elif self.material.loading_stress is not None:
                 loading = ufl.inner(bulk * self.material.loading_stress, strain(self.v)) * self.dx
-                tangent = ufl.derivative(sum(extras, loading), self.u, ufl.TrialFunction(self.space))
+                tangent = TangentForm(ufl.derivative(sum(extras, loading), self.u, du))
             self.path = DissipationControl(self.newton, self.boundary, F, self.v, law_dissipation, tangent)
         self.hooks = CombinedHooks(hooks)
         self.stateful: list[Stateful] = [self, self.newton]

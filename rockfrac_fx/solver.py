@@ -4,7 +4,9 @@
 shape (`F(snes, x, b)`, `J(snes, x, A, P)`), each problem has its own PETSc options prefix, and the
 Jacobian defaults to `ufl.derivative` of the residual (the consistent tangent). Its assembly is public
 (`assemble_residual`, `assemble_internal_force`, `assemble_tangent`, `create_ksp`), so solvers that add
-unknowns (`rockfrac_fx.bordered`) are built on it rather than on its internals. Linear solvers:
+unknowns (`rockfrac_fx.bordered`) are built on it rather than on its internals. Forms that read fields
+evaluated from u outside them (`CellFields`: a law's stress and tangent per cell) have them refreshed
+by every one of these assemblies, the SNES callbacks' included. Linear solvers:
 
 - ``"auto"`` (the default): ``"lu"`` below AUTO_DOFS unknowns, ``"gmres"`` above, and a solve whose
   Krylov iterations fail (the ill-conditioned tangents beside near-void cut cells) is retried with
@@ -22,10 +24,11 @@ from __future__ import annotations
 
 import contextlib
 import itertools
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
 import ufl
 from dolfinx import fem
 from petsc4py import PETSc
@@ -86,6 +89,52 @@ def _reason_name(enum, value: int) -> str:
     return str(value)
 
 
+class CellFields(Protocol):
+    """Coefficients of a solver's residual and tangent forms that are functions of u evaluated outside
+    the forms (`rockfrac_fx.materials.cell_stress.CellStress`). They are no state: the solver refreshes
+    them at the current u before every assembly of a form that reads them. Updates are local (no
+    communication) and cover ghost cells."""
+
+    def update_stress(self) -> None:
+        """The fields the residual form reads."""
+
+    def update_tangent(self, cells: np.ndarray | None = None) -> None:
+        """The fields the tangent form reads, on the local `cells` (None: all)."""
+
+
+class NoFields:
+    """`CellFields` of forms that read none: nothing to refresh."""
+
+    def update_stress(self) -> None:
+        pass
+
+    def update_tangent(self, cells: np.ndarray | None = None) -> None:
+        pass
+
+
+def _refresh_nothing() -> None:
+    pass
+
+
+@dataclass(frozen=True)
+class TangentForm:
+    """A UFL tangent form and the refresh of the fields it reads, which whoever assembles it calls at
+    the current u first (a form that reads none: nothing to refresh)."""
+
+    form: ufl.Form
+    refresh: Callable[[], None] = _refresh_nothing
+
+
+def constrained_cells(space: fem.FunctionSpace, bcs: list[fem.DirichletBC]) -> np.ndarray:
+    """Local cells (ghosts included) with a dof of `bcs`: the cells the lifting of the Dirichlet values
+    integrates the tangent on."""
+    blocks, bs = compat.cell_dofs(space)
+    imap = space.dofmap.index_map
+    marked = np.zeros(imap.size_local + imap.num_ghosts, dtype=bool)
+    marked[compat.dirichlet_dofs(bcs) // bs] = True
+    return np.flatnonzero(marked[blocks].any(axis=1)).astype(np.int32)
+
+
 class Solver(Protocol):
     """What the load stepper drives: Newton from the current state, at the load (or constraint) the
     caller has set. Collective; on return the state holds the last iterate, converged or not."""
@@ -111,11 +160,16 @@ class NewtonSolver:
         J: ufl.Form | None = None,
         prefix: str | None = None,
         J_secant: ufl.Form | None = None,
+        fields: CellFields | None = None,
     ):
         """J defaults to the consistent tangent ufl.derivative(F); J_secant, if given, is a secant
-        operator `solve(secant=True)` uses instead (slower, but robust where J is indefinite)."""
+        operator `solve(secant=True)` uses instead (slower, but robust where J is indefinite); `fields`:
+        what F and J read besides u (default: nothing), refreshed before each assembly (J_secant reads
+        none of them)."""
         self.u = u
         self.bcs = bcs
+        self.fields = fields or NoFields()
+        self._lifted = constrained_cells(u.function_space, bcs)
         self.options = options or SolverOptions()
         if J is None:
             J = ufl.derivative(F, u, ufl.TrialFunction(u.function_space))
@@ -189,19 +243,26 @@ class NewtonSolver:
     # public assembly: what bordered solvers build on -----------------------------------------------
     def assemble_residual(self, b: PETSc.Vec, x: PETSc.Vec | None = None) -> None:
         """The Newton residual at `x` (default: u's vector, which must then be current) into b, with the
-        Dirichlet rows x − g."""
+        Dirichlet rows x − g. The residual form is evaluated at u, and so is the tangent its lifting of
+        the Dirichlet values integrates (on the constrained cells: their tangent fields are refreshed)."""
+        self.fields.update_stress()
+        self.fields.update_tangent(self._lifted)
         compat.assemble_residual(b, self.L, self.a, self.bcs, compat.petsc_vec(self.u) if x is None else x)
 
     def assemble_internal_force(self, f: PETSc.Vec) -> None:
         """F(u; φ_i) for every dof i, Dirichlet rows included (the reactions there): no conditions."""
         with f.localForm() as local:
             local.set(0.0)
+        self.fields.update_stress()
         compat.assemble_vector(f, self.L)
 
     def assemble_tangent(self, A: PETSc.Mat, secant: bool = False) -> None:
         """The tangent at the current u (or the secant operator) into A, Dirichlet rows and columns
         the identity."""
-        compat.assemble_matrix(A, self.tangent_form(secant), self.bcs)
+        form = self.tangent_form(secant)
+        if form is self.a:
+            self.fields.update_tangent()
+        compat.assemble_matrix(A, form, self.bcs)
 
     def tangent_form(self, secant: bool = False) -> fem.Form:
         return self.a_secant if secant and self.has_secant else self.a
@@ -268,9 +329,10 @@ class NewtonSolver:
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         x.copy(compat.petsc_vec(self.u))
         self.u.x.scatter_forward()
-        compat.assemble_residual(b, self.L, self.a, self.bcs, x)
+        self.assemble_residual(b, x)
 
     def _jacobian(self, snes: PETSc.SNES, x: PETSc.Vec, A: PETSc.Mat, P: PETSc.Mat) -> None:
+        """At the x of the last residual evaluation (newtonls), which u holds."""
         self.assemble_tangent(A, self._use_secant)
 
     def _set_line_search(self, kind: str) -> None:

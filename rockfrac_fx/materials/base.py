@@ -2,9 +2,10 @@
 
 A `Law` is configuration (parameters, a sphere rule, options); `Law.build` binds it to a mesh and the
 strain of the scene's displacement and returns a `Material`: everything the scene (the stress), the
-solver (a secant operator), the load stepper (step hooks), the element partition (cut candidates),
-the checkpoint (the state), the outputs (a damage field, the parameters) and path following (the
-dissipation) take from the law. Parts a law does not have are None.
+solver (a secant operator, the per-cell stress fields of the fast assembly), the load stepper (step
+hooks), the element partition (cut candidates), the checkpoint (the state), the outputs (a damage
+field, the parameters) and path following (the dissipation) take from the law. Parts a law does not
+have are None.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 import ufl
 from dolfinx import fem, mesh
 
+from rockfrac_fx.materials.cell_stress import CellStress
 from rockfrac_fx.state import Stateful
 from rockfrac_fx.stepping import NoHooks, StepHooks
 
@@ -45,6 +47,10 @@ class Material:
     #   density [J/m³] of the energy the trial state's history change dissipates (path following
     #   rejects a step whose law dissipates far more than it prescribed)
     parameters: dict = field(default_factory=dict)  # numbers for summary.json (restarts compare them)
+    cell_stress: CellStress | None = None
+    #   the fast assembly: `stress` (and `loading_stress`) with their tangents evaluated per cell into
+    #   fields the scene's residual and tangent forms read (None: the scene assembles `stress` as a UFL
+    #   form and differentiates it); the UFL `stress` stays the reference for every other form
 
 
 class Law(Protocol):

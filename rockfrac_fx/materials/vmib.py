@@ -30,10 +30,17 @@ from scipy import special
 
 from rockfrac_fx import compat
 from rockfrac_fx.materials.base import Material
+from rockfrac_fx.materials.cell_stress import CellStress
 from rockfrac_fx.sphere import SphereRule
 from rockfrac_fx.state import State
 from rockfrac_fx.stepping import within_limit
-from rockfrac_fx.validate import ParameterError, check_finite_range
+from rockfrac_fx.validate import ParameterError, check_choice, check_finite_range
+
+ASSEMBLIES = ("expression", "form")
+"""How a scene assembles the VMIB bulk terms: "expression" evaluates σ and its tangents once per cell
+(`rockfrac_fx.materials.cell_stress`), "form" expands the sphere sum inside every element tensor (the
+reference)."""
+DEFAULT_ASSEMBLY = "expression"     # the faster one (docs/vmib_assembly.md)
 
 
 @dataclass(frozen=True)
@@ -241,14 +248,17 @@ class VMIB:
     under equal triaxial tension, h the cell's extent along the bond (`crack_band_stretch`); β < 1
     steepens it. A mesh with a cell too coarse for G_f (G_f / h at or below the energy the bond
     dissipates before its peak, which no stretch changes) is refused when the law is built.
+    assembly: one of ASSEMBLIES (docs/vmib_assembly.md measures both).
     """
 
     name = "vmib"
 
     def __init__(self, params: VMIBParameters, rule: SphereRule, irreversible: bool = True,
                  max_new_broken: int | None = None, weak_zone=None, weak_factor: float = 0.9,
-                 cut_integrity: float = 0.01, fracture_energy: float | None = None):
+                 cut_integrity: float = 0.01, fracture_energy: float | None = None,
+                 assembly: str = DEFAULT_ASSEMBLY):
         params.check()
+        self.assembly = check_choice("vmib-assembly", assembly, ASSEMBLIES)
         if fracture_energy is not None:
             check_finite_range("fracture-energy", fracture_energy, low=0.0, low_open=True, hint=" J/m²")
         self.fracture_energy = fracture_energy
@@ -292,22 +302,29 @@ class VMIB:
             space = compat.dg0_space(domain, (self.rule.num_directions,))
             self.kappa_max = fem.Function(space, name="bond_stretch_max")
             history = self.kappa_max
-        sigma = stress(eps, self.rule, **k, history=history, stretch=stretch)
+
+        def law(strain, **options):
+            return stress(strain, self.rule, **k, history=history, stretch=stretch, **options)
 
         def secant(deps):
-            return stress(eps, self.rule, **k, history=history, acting=deps, stretch=stretch)
+            return law(eps, acting=deps)
 
+        def loading(strain):
+            return law(strain, loading_ties=True)
+
+        cell_stress = None
+        if self.assembly == "expression":
+            cell_stress = CellStress(domain, eps, law, loading if self.irreversible else None)
         if not self.irreversible:
-            return Material(sigma, secant=secant, parameters=self.summary())
+            return Material(law(eps), secant=secant, parameters=self.summary(), cell_stress=cell_stress)
         self.history = BondHistory(self, domain, eps)
         self.history.update_integrity()
-        return Material(sigma, hooks=self.history, state=self.history, secant=secant,
-                        loading_stress=stress(eps, self.rule, **k, history=history, loading_ties=True,
-                                              stretch=stretch),
+        return Material(law(eps), hooks=self.history, state=self.history, secant=secant,
+                        loading_stress=loading(eps),
                         output=self.history.integrity, damage=lambda: 1.0 - self.history.integrity.x.array,
                         cut_candidates=self.history.cut_candidates,
                         dissipation=dissipation(eps, self.rule, **k, history=history, stretch=stretch),
-                        parameters=self.summary())
+                        parameters=self.summary(), cell_stress=cell_stress)
 
     def _crack_band(self, domain, strength_scale) -> fem.Function:
         """The DG0 field of the crack-band stretch β per cell and direction (collective); refuses a mesh
