@@ -27,7 +27,7 @@ import numpy as np
 from mpi4py import MPI
 
 from meshes.box import box_mesh
-from rockfrac_fx.case import Curve, add_path_arguments, case_parser, run_case
+from rockfrac_fx.case import Curve, add_assembly_argument, add_path_arguments, case_parser, run_case
 from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.loading import Displacement, Face, Fixed
 from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
@@ -56,6 +56,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--fracture-energy", type=float, default=None,
                    help="crack band: G_f [J/m²], > 0 (docs/design.md §3); default: off, the paper's law")
     add_path_arguments(p)
+    add_assembly_argument(p)
     return p
 
 
@@ -69,9 +70,10 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
     n = args.layers
     h = L / n
     k = n // 2
+    # VMIB checks its options before the mesh is built
     law = VMIB(VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
                weak_zone=lambda x: (x[2] > k * h) & (x[2] < (k + 1) * h), weak_factor=args.weak_factor,
-               fracture_energy=args.fracture_energy)       # checks its options before the mesh
+               fracture_energy=args.fracture_energy, assembly=args.vmib_assembly)
     domain = box_mesh(comm, (SIDE, SIDE, L), (2, 2, n + 1))
     lateral = [Fixed(Face(f"{axis}{end}"), (i,)) for i, axis in enumerate("xy") for end in ("min", "max")]
     total = args.max_strain * VMIBParameters().eps_t * L

@@ -27,7 +27,7 @@ from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.heterogeneity import weibull_field
 from rockfrac_fx.loading import bounding_box
 from rockfrac_fx.materials.damage import Damage, DamageParameters
-from rockfrac_fx.materials.vmib import VMIB, VMIBParameters, separation_energy
+from rockfrac_fx.materials.vmib import ASSEMBLIES, DEFAULT_ASSEMBLY, VMIB, VMIBParameters, separation_energy
 from rockfrac_fx.output import gather_cells, plot_curve, render_cells, render_cracks
 from rockfrac_fx.run import Run, log0
 from rockfrac_fx.scene import Scene
@@ -87,10 +87,10 @@ PAPER = "paper"
 
 
 def add_vmib_arguments(p: Parser, paper_band: float) -> None:
-    """`--cut-integrity` (when a VMIB cell becomes crack) and `--fracture-energy` (the crack band: a
+    """`--cut-integrity` (when a VMIB cell becomes crack), `--fracture-energy` (the crack band: a
     number [J/m²], or `paper`: the energy per unit crack area the paper's law dissipates in a band one
-    cell of the paper's mesh wide, `paper_band` [m] across the expected crack). The law checks both
-    (VMIB, built by `vmib_law` once the command line is parsed, before any mesh)."""
+    cell of the paper's mesh wide, `paper_band` [m] across the expected crack) and `--vmib-assembly`.
+    The law checks them (VMIB, built by `vmib_law` once the command line is parsed, before any mesh)."""
     p.add_argument("--cut-integrity", type=float, default=0.01,
                    help="cut a VMIB cell once its worst bond's integrity falls to this, in (0, 1): 0.01 "
                         "fully softened; exp(-1/n) (0.7788 for n = 4) at the bond's peak: the crack takes "
@@ -101,6 +101,7 @@ def add_vmib_arguments(p: Parser, paper_band: float) -> None:
                         "(each cell's bonds soften past their peak over a strain stretched by its size; "
                         f"docs/design.md §3), or {PAPER}: what the paper's law dissipates on the paper's "
                         f"mesh ({paper_band:.4g} m across the crack); default: off, the paper's law")
+    add_assembly_argument(p)
 
     def resolve(args: argparse.Namespace) -> None:
         if args.fracture_energy == PAPER:
@@ -111,11 +112,20 @@ def add_vmib_arguments(p: Parser, paper_band: float) -> None:
     p.after_parse(resolve)
 
 
+def add_assembly_argument(p: argparse.ArgumentParser) -> None:
+    """`--vmib-assembly`, read by `vmib_law` (or by a case that builds its VMIB itself; VMIB checks it)."""
+    p.add_argument("--vmib-assembly", default=DEFAULT_ASSEMBLY,
+                   help=f"one of {', '.join(ASSEMBLIES)}: expression evaluates the stress and its tangent "
+                        "once per cell and the forms read them (faster, same answers); form expands the "
+                        "sphere sum inside every element tensor (the reference; docs/vmib_assembly.md)")
+
+
 def vmib_law(args: argparse.Namespace, params: VMIBParameters | None = None) -> VMIB:
     """The VMIB law of a case: `params` (default: the paper's Table 1 rock) with the options --rule,
-    --max-new-broken, --cut-integrity and --fracture-energy."""
+    --max-new-broken, --cut-integrity, --fracture-energy and --vmib-assembly."""
     return VMIB(params or VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
-                cut_integrity=args.cut_integrity, fracture_energy=args.fracture_energy)
+                cut_integrity=args.cut_integrity, fracture_energy=args.fracture_energy,
+                assembly=args.vmib_assembly)
 
 
 def damage_law(domain, args: argparse.Namespace, **uniform) -> Damage:
