@@ -9,11 +9,12 @@ OUT     ?= results
 CASES   := two-horizontal-cracks two-inclined-cracks elliptical-crack hydraulic-fractures cylinder prism-crack
 ARGS    ?=
 
-.PHONY: env test test-serial test-mpi demo sneddon bar lint bench clean help $(CASES)
+.PHONY: env test test-serial test-mpi test-stress demo sneddon bar lint bench clean help $(CASES)
 
 help:
 	@echo "make env      set up the DOLFINx 0.9 stack (host, apt, or a Debian 13 root filesystem)"
 	@echo "make test     run the test suite serially and on $(NP) MPI ranks"
+	@echo "make test-stress  the stress tier: wider extremes, kills and restarts, 3 ranks (docs/reliability.md)"
 	@echo "make demo     run the default VMIB fracture scene on $(NP) ranks (outputs in $(OUT)/demo)"
 	@echo "make sneddon  pressurised penny crack vs Sneddon (verification, outputs in $(OUT)/sneddon_penny)"
 	@echo "make bar      VMIB bar with a weak layer: a snap-back traced by dissipation control ($(OUT)/weak_layer_bar)"
@@ -32,6 +33,12 @@ test-serial:
 
 test-mpi:
 	$(FX) mpirun -n $(NP) python3 tests/mpi_pytest.py -q tests
+
+# outside `make test`: the `stress` tests serially (random kills and restarts on 1-3 ranks, a long path on
+# 3 ranks, the widest extremes), then the whole suite with them on 3 ranks (an odd partition)
+test-stress: env
+	$(FX) $(PYTEST) --stress tests/test_stress.py tests/test_robustness.py
+	$(FX) mpirun -n 3 python3 tests/mpi_pytest.py -q --stress tests
 
 demo: env
 	$(FX) mpirun -n $(NP) python3 cases/demo_notched_tension.py --out $(OUT)/demo

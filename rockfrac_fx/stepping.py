@@ -530,15 +530,26 @@ class LoadStepper:
             self.log(f"step {self.step}: back to load control (λ grows and the step dissipated {share:.2g} "
                      "of its work: elastic reloading)")
 
+    def _separated(self, pair: tuple[float, float]) -> bool:
+        """Whether the reaction of the work pair has fallen below end_force_fraction of its peak."""
+        fraction = self.options.end_force_fraction
+        return fraction > 0 and self.peak_force > 0 and abs(pair[0]) < fraction * self.peak_force
+
     def run(self, max_steps: int | None = None) -> StepperReport:
         """Step until the load fraction reaches 1, the reaction falls below `end_force_fraction` of its
         peak, or `max_steps`; never raises on divergence."""
-        o, p = self.options, self.problem
+        p = self.problem
         report = StepperReport(completed=False, final_fraction=self.fraction)
         t_start = time.perf_counter()
         f_start = self.fraction
         pair = p.work()
         while self.fraction < 1.0 - 1e-12:
+            # checked before a step, so that a run resumed from the checkpoint of its last step ends too
+            if pair is not None and self._separated(pair):
+                report.completed, report.end = True, "separated"
+                report.final_fraction = self.fraction
+                self.log(f"separated: the reaction is {abs(pair[0]) / self.peak_force:.2g} of its peak")
+                return report
             if max_steps is not None and len(report.records) >= max_steps:
                 break
             t_step = time.perf_counter()
@@ -586,12 +597,6 @@ class LoadStepper:
             self.log(f"step {self.step:4d}  {step.mode:11s} λ {self.fraction:.5g} ({record.load:.4g})  "
                      f"Newton {out.iterations:2d}  KSP {out.linear:4d}  changed {out.changes:3d}{energy}  "
                      f"{eta}")
-            if new is not None and o.end_force_fraction > 0 and self.peak_force > 0 \
-                    and abs(new[0]) < o.end_force_fraction * self.peak_force:
-                report.completed, report.end = True, "separated"
-                report.final_fraction = self.fraction
-                self.log(f"separated: the reaction is {abs(new[0]) / self.peak_force:.2g} of its peak")
-                return report
         report.completed = self.fraction >= 1.0 - 1e-12
         report.end = "load" if report.completed else ""
         report.final_fraction = self.fraction

@@ -9,14 +9,24 @@ def comm() -> MPI.Comm:
     return MPI.COMM_WORLD
 
 
+def pytest_addoption(parser):
+    parser.addoption("--stress", action="store_true", default=False,
+                     help="also run the stress tier (`stress` tests: wider extremes, long paths, kills; "
+                          "make test-stress)")
+
+
 def pytest_collection_modifyitems(config, items):
     """`serial` tests run only in the serial pass (they start subprocesses of their own); `parallel`
     tests only under mpirun (they compare a run on every rank with one on COMM_SELF: serially that
-    would be a run compared with itself)."""
+    would be a run compared with itself); `stress` tests only with --stress (make test-stress)."""
     size = MPI.COMM_WORLD.size
     skip_serial = pytest.mark.skip(reason="serial-only test (runs in the serial pass)")
     skip_parallel = pytest.mark.skip(reason="compares COMM_WORLD with COMM_SELF: runs under mpirun only")
+    skip_stress = pytest.mark.skip(reason="stress tier: runs with --stress (make test-stress)")
+    stress = config.getoption("--stress")
     for item in items:
+        if "stress" in item.keywords and not stress:
+            item.add_marker(skip_stress)
         if "serial" in item.keywords and size > 1:
             item.add_marker(skip_serial)
         if "parallel" in item.keywords and size == 1:

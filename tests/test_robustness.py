@@ -461,7 +461,7 @@ def assert_finite(comm, u):
     assert comm.allreduce(bool(np.isfinite(u.x.array).all()), op=MPI.LAND)
 
 
-@pytest.mark.parametrize("nu", [0.0, 0.249])
+@pytest.mark.parametrize("nu", [0.0, 0.249, pytest.param(0.2499, marks=pytest.mark.stress)])
 def test_vmib_poisson_ratio_extremes(comm, nu):
     """VMIB at ν = 0 and 0.249 (just below the 0.25 limit, r → 0), uniaxial stress at ε = 1e-3 ε_t: the
     reaction is E·A·ε and the lateral strain −ν ε. Tolerance 1e-10 relative: at κ = 1e-3 the bond law
@@ -478,7 +478,7 @@ def test_vmib_poisson_ratio_extremes(comm, nu):
     assert mean_lateral_strain(scene) == pytest.approx(-nu * strain, rel=1e-10, abs=1e-10 * strain)
 
 
-@pytest.mark.parametrize("nu", [0.0, 0.499])
+@pytest.mark.parametrize("nu", [0.0, 0.499, pytest.param(0.4999, marks=pytest.mark.stress)])
 def test_elastic_poisson_ratio_extremes(comm, nu):
     """Elasticity at ν = 0 and 0.499 (nearly incompressible, λ = 250 E: P1 locks in general, but the
     homogeneous uniaxial stress state on rollers is in the P1 space, so it is reproduced exactly).
@@ -493,12 +493,13 @@ def test_elastic_poisson_ratio_extremes(comm, nu):
     assert mean_lateral_strain(scene) == pytest.approx(-nu * strain, rel=1e-9, abs=1e-9 * strain)
 
 
-def test_tiny_load_step_solves(comm):
-    """VMIB bar, three steps of 1e-6 × the default increment (load fraction 2.5e-8 each, strain
-    ~1e-8 ε_t): each Newton solve converges without cut-back although the forces are 1e-7 of the usual
-    ones (the absolute tolerance follows the problem's force scale), and the reaction is E·A·ε to 1e-9
-    (the bond law is linear to 1e-30 there; 1e-9 is the Newton tolerance)."""
-    step = 1e-6 * DEFAULT_STEP
+@pytest.mark.parametrize("scale", [1e-6, pytest.param(1e-10, marks=pytest.mark.stress)])
+def test_tiny_load_step_solves(comm, scale):
+    """VMIB bar, three steps of 1e-6 × the default increment (load fraction 2.5e-8 each, strain ~1e-8
+    ε_t; the stress tier: 1e-10 ×): each Newton solve converges without cut-back although the forces are
+    1e-7 (1e-11) of the usual ones (the absolute tolerance follows the problem's force scale), and the
+    reaction is E·A·ε to 1e-9 (the bond law is linear to 1e-30 there; 1e-9 is the Newton tolerance)."""
+    step = scale * DEFAULT_STEP
     domain = box_mesh(comm, (0.5, 0.5, 1.0), (2, 2, 6))
     law = vmib.VMIB(VMIB_PARAMS, get_rule("lebedev-14"))
     total = 3 * VMIB_PARAMS.eps_t
@@ -528,7 +529,7 @@ def weak_layer_damage_scene(comm, max_new_damaged):
     return scene, law, layer, total
 
 
-@pytest.mark.parametrize("factor", [1, 20])
+@pytest.mark.parametrize("factor", [1, 20, pytest.param(40, marks=pytest.mark.stress)])
 def test_load_step_20_times_the_default_cuts_back(comm, factor):
     """The weak-layer damage bar with steps of 1× and 20× the default increment, and at most the weak
     layer's cell count newly damaged per step. The 20× step (half the load) would damage every cell at
@@ -542,7 +543,7 @@ def test_load_step_20_times_the_default_cuts_back(comm, factor):
                          StepperOptions(initial_step=step, max_step=step, min_step=step / 64)).run()
     assert report.completed, report.failure
     cutbacks = sum(r.cutbacks for r in report.records)
-    if factor == 20:
+    if factor > 1:
         assert cutbacks > 0
     else:
         assert cutbacks == 0
@@ -585,7 +586,7 @@ def crack_plane_forces(scene, epm) -> tuple[float, float]:
     return contact, compat.assemble_scalar(compat.form(bulk_form), scene.domain.comm)
 
 
-@pytest.mark.parametrize("K_n_factor", [1e-3, 1.0, 1e3])
+@pytest.mark.parametrize("K_n_factor", [1e-3, 1.0, 1e3, pytest.param(1e4, marks=pytest.mark.stress), pytest.param(1e5, marks=pytest.mark.stress)])
 def test_contact_stiffness_extremes(comm, K_n_factor):
     """K_n from 1e-3 to 1e3 × Table 1's 1 GPa on the fully cut layer under compression. Equilibrium of
     the part above the crack: reaction = −contact force + residual-bulk force, to 1e-8 of the reaction
@@ -679,7 +680,8 @@ def test_full_damage_layer_is_springs_in_series(comm):
     np.testing.assert_array_equal(law.D.x.array[dofs][:n], np.where(layer[:n], DAMAGE.D_max, 0.0))
 
 
-@pytest.mark.parametrize("shape", [1.0, 50.0])
+@pytest.mark.parametrize("shape", [pytest.param(0.5, marks=pytest.mark.stress), 1.0, 50.0,
+                                   pytest.param(200.0, marks=pytest.mark.stress)])
 def test_weibull_shape_extremes_solve(comm, shape):
     """Weibull shape 1 (exponential: E spans 3 orders of magnitude here) and 50 (nearly uniform) for both
     E and σ_t of the damage law, a 4×4×4-node box in uniaxial strain pulled to 2 σ_t/E: completes, cells
