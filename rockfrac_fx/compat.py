@@ -47,6 +47,21 @@ def expression(expr: ufl.core.expr.Expr, space: fem.FunctionSpace) -> fem.Expres
     return fem.Expression(expr, interpolation_points(space))
 
 
+def evaluate_cellwise(expr: fem.Expression, f: fem.Function, cells: np.ndarray | None = None) -> None:
+    """f = expr on the local `cells` (None: all, ghosts included) for a DG0 f of `dg0_space` (its dofs
+    numbered like the cells) and an Expression of f's value shape at one point: the values go straight
+    into f's array, without the interpolation machinery of Function.interpolate (which 0.9 runs even for
+    DG0: a copy, a transpose and an identity interpolation per cell)."""
+    domain = f.function_space.mesh
+    tdim = domain.topology.dim
+    imap = domain.topology.index_map(tdim)
+    values = f.x.array.reshape(imap.size_local + imap.num_ghosts, -1)
+    if cells is None:
+        expr.eval(domain, np.arange(values.shape[0], dtype=np.int32), values)
+    elif len(cells):
+        values[cells] = expr.eval(domain, cells)
+
+
 def form(expr: ufl.Form) -> fem.Form:
     return fem.form(expr)
 

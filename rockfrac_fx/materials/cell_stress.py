@@ -79,17 +79,17 @@ class CellStress:
 
     def update_stress(self) -> None:
         """σ at the current u into `stress`."""
-        self.stress.interpolate(self._stress)
+        compat.evaluate_cellwise(self._stress, self.stress)
 
     def update_tangent(self, cells: np.ndarray | None = None) -> None:
         """C at the current u into `tangent`, on the local `cells` (None: all, ghosts included)."""
-        self.tangent.interpolate(self._tangent, cells0=cells)
+        compat.evaluate_cellwise(self._tangent, self.tangent, cells)
 
     def update_loading_tangent(self) -> None:
         """The tangent along continued loading at the current u into `loading_tangent`."""
         if self._loading is None:
             self._loading = compat.expression(self._loading_ufl, self.loading_tangent.function_space)
-        self.loading_tangent.interpolate(self._loading)
+        compat.evaluate_cellwise(self._loading, self.loading_tangent)
 
     def virtual_work(self, test_strain: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
         """σ_h : ε(v), with ε(v) = `test_strain` (the residual's integrand, but for the bulk factor)."""
