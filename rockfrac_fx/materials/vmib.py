@@ -91,11 +91,26 @@ def bond_kinematics(eps, xi: np.ndarray):
     return eps_n, eps_x - eps_n * x
 
 
+def power(x, n):
+    """xⁿ (UFL); a Python int n as products (binary powering), so the compiled law calls no pow(), the
+    dearest operation of a bond; any other n (a float, a Constant) as x**n."""
+    if not isinstance(n, int):
+        return x**n
+    result, base = None, x
+    while n:
+        if n & 1:
+            result = base if result is None else result * base
+        n >>= 1
+        if n:
+            base = base * base
+    return result
+
+
 def bond_exponent(eps_n, gamma, eps_t, eps_c, n):
     """q = κ^n of one bond (UFL): the exponent of f = exp(−c q)."""
     eps_b = ufl.conditional(ufl.ge(eps_n, 0.0), eps_t, eps_c)
-    normal = (abs(eps_n) / eps_b) ** n
-    shear = (ufl.dot(gamma, gamma) / eps_b**2) ** n   # |γ|² as a dot product: never negative
+    normal = power(abs(eps_n) / eps_b, n)
+    shear = power(ufl.dot(gamma, gamma) / eps_b**2, n)   # |γ|² as a dot product: never negative
     return normal + shear
 
 
@@ -123,7 +138,7 @@ def bond_integrity(q, c, n, stretch=None):
     kappa_pk = q_pk ** (1.0 / n)
     kappa = ufl.max_value(q, q_pk) ** (1.0 / n)
     stretched = kappa_pk + (kappa - kappa_pk) / stretch
-    return ufl.conditional(ufl.gt(q, q_pk), stretched / kappa * ufl.exp(-c * stretched**n), f)
+    return ufl.conditional(ufl.gt(q, q_pk), stretched / kappa * ufl.exp(-c * power(stretched, n)), f)
 
 
 def bond_integrity_values(kappa: np.ndarray, c: float, n: float,
@@ -176,7 +191,7 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
             continue
         q = bond_exponent(eps_n, gamma, eps_t, eps_c, n)
         if history is not None:
-            q_max = history[i] ** n
+            q_max = power(history[i], n)
             q = ufl.conditional(ufl.ge(q, q_max), q, q_max) if loading_ties else ufl.max_value(q, q_max)
         f = bond_integrity(q, c, n, None if stretch is None else stretch[i])
         sigma = sigma + float(w) * (f_min + (1 - f_min) * f) * bond
@@ -194,7 +209,7 @@ def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, his
     total = 0
     for i, (xi, w) in enumerate(zip(rule.directions, rule.weights, strict=True)):
         eps_n, gamma = bond_kinematics(eps, xi)
-        q_old = history[i] ** n
+        q_old = power(history[i], n)
         q = ufl.max_value(bond_exponent(eps_n, gamma, eps_t, eps_c, n), q_old)
         psi = 0.5 * (k * eps_n**2 + r * ufl.dot(gamma, gamma))
         beta = None if stretch is None else stretch[i]
@@ -273,9 +288,13 @@ class VMIB:
         self.max_new_broken = max_new_broken
 
     def constants(self, domain) -> dict:
+        """The constants the law's UFL reads: fem.Constants, but an integral n as a Python int (`power`:
+        products instead of pow(); n is fixed for the scene's life, and the Python side reads
+        `params`)."""
         p = self.params
-        names = ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")
-        return {name: fem.Constant(domain, float(getattr(p, name))) for name in names}
+        names = ("E", "nu", "eps_t", "eps_c", "c", "f_min")
+        n = int(p.n) if float(p.n).is_integer() else fem.Constant(domain, float(p.n))
+        return {name: fem.Constant(domain, float(getattr(p, name))) for name in names} | {"n": n}
 
     def summary(self) -> dict:
         """The law's parameters as numbers (summary.json; restarts compare them)."""
@@ -370,7 +389,7 @@ class BondHistory:
 
     @property
     def peak(self) -> float:
-        return peak_stretch(float(self.law.const["c"].value), float(self.law.const["n"].value))
+        return peak_stretch(self.law.params.c, self.law.params.n)
 
     def _trial(self) -> np.ndarray:
         self.trial.interpolate(self.expr)
@@ -397,14 +416,14 @@ class BondHistory:
 
     def update_integrity(self) -> None:
         """Refresh the DG0 output field Σ w f(κ_max)/4π (1 intact, 0 broken)."""
-        c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
+        c, n = self.law.params.c, self.law.params.n
         kappa_max = self.law.kappa_max.x.array.reshape(-1, self.m)
         self.integrity.x.array[:] = integrity(kappa_max, self.law.rule, c, n, self._stretch)
 
     @property
     def broken(self) -> np.ndarray | float:
         """κ at which f ≤ 1e-12: a bond this stretched carries nothing (per bond with a crack band)."""
-        c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
+        c, n = self.law.params.c, self.law.params.n
         kappa = (np.log(1e12) / c) ** (1 / n)
         if self._stretch is None:
             return kappa
@@ -434,7 +453,7 @@ class BondHistory:
     def cut_candidates(self) -> tuple[np.ndarray, None]:
         """Owned cells whose worst bond has softened to the law's cut_integrity (f ≤ f_cut), for the
         EPM to cut (normals: None, i.e. along the most tensile principal strain)."""
-        c, n = float(self.law.const["c"].value), float(self.law.const["n"].value)
+        c, n = self.law.params.c, self.law.params.n
         kmax = self.law.kappa_max.x.array.reshape(-1, self.m)[: self.n_owned]
         if self._stretch is not None:
             f = bond_integrity_values(kmax, c, n, self._stretch[: self.n_owned])
