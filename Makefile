@@ -63,6 +63,7 @@ lint:
 
 bench: env
 	$(FX) python3 bench/sphere_rules.py
+	$(FX) python3 bench/vmib_assembly.py
 	$(FX) python3 bench/sneddon_refinement.py
 	$(FX) python3 bench/demo_tradeoffs.py
 	$(FX) python3 bench/hydraulic_controls.py

@@ -1,4 +1,5 @@
-"""Smoke test of the sphere-rule benchmark: `bench/sphere_rules.py --quick` into a temporary directory.
+"""Smoke tests of the sphere-rule and VMIB-assembly benchmarks: `bench/sphere_rules.py --quick` and
+`bench/vmib_assembly.py --quick` into a temporary directory.
 
 Serial only (it times assemblies and compiles forms with a fresh JIT cache); ~15-30 s once the point
 laws of its three small rules are in the JIT cache.
@@ -15,8 +16,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _bench_module():
-    spec = importlib.util.spec_from_file_location("bench_sphere_rules", REPO / "bench" / "sphere_rules.py")
+def _bench_module(name: str = "sphere_rules"):
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", REPO / "bench" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -57,3 +58,17 @@ def test_sphere_rules_quick(tmp_path):
         assert len(speed["assembly_s"]) >= 5
         assert speed["median_s"] > 0.0 and speed["ratio_to_elastic"] > 0.0
         assert speed["compile"]["seconds"] > 0.0
+
+
+@pytest.mark.serial
+def test_vmib_assembly_quick(tmp_path):
+    bench = _bench_module("vmib_assembly")
+    assert bench.main(["--quick", "--out-dir", str(tmp_path)]) == 0
+    res = json.loads((tmp_path / "vmib_assembly.json").read_text())
+    assert (tmp_path / "vmib_assembly.md").read_text().startswith("# VMIB assembly")
+    assert [r["name"] for r in res["rules"]] == bench.QUICK_RULES
+    for row in res["rules"]:
+        speed = row["speed"]
+        assert all(speed["ns_per_cell_direction"][key] > 0.0 for key in ("form", "expression", "elastic"))
+        assert max(speed["agreement"].values()) < 1e-12      # the two paths assemble the same
+    assert res["load_step_agreement"] < 1e-8 and set(res["compile"]) == set(bench.PATHS)
