@@ -18,8 +18,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -55,8 +53,10 @@ def run(script: str, args: list[str], out: Path, budget: float) -> dict:
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         code = proc.wait(timeout=budget)
-    except subprocess.TimeoutExpired:        # the whole MPI job: launcher and ranks
-        os.killpg(proc.pid, signal.SIGKILL)
+    except subprocess.TimeoutExpired:
+        # the whole MPI job: the ranks are not in the launcher's process group (they would go on
+        # running, orphaned); every process of this run names its unique output directory
+        subprocess.run(["pkill", "-KILL", "-f", str(out)], check=False)
         proc.wait()
         code = None
     wall = time.perf_counter() - start

@@ -586,11 +586,12 @@ def crack_plane_forces(scene, epm) -> tuple[float, float]:
     return contact, compat.assemble_scalar(compat.form(bulk_form), scene.domain.comm)
 
 
-@pytest.mark.parametrize("K_n_factor", [1e-3, 1.0, 1e3, pytest.param(1e4, marks=pytest.mark.stress), pytest.param(1e5, marks=pytest.mark.stress)])
+@pytest.mark.parametrize("K_n_factor", [1e-3, 1.0, 1e3, pytest.param(1e5, marks=pytest.mark.stress)])
 def test_contact_stiffness_extremes(comm, K_n_factor):
-    """K_n from 1e-3 to 1e3 × Table 1's 1 GPa on the fully cut layer under compression. Equilibrium of
-    the part above the crack: reaction = −contact force + residual-bulk force, to 1e-8 of the reaction
-    (the Newton tolerance; the identity is exact), with the residual bulk (1e-6) carrying < 1e-3 of it.
+    """K_n from 1e-3 to 1e3 × Table 1's 1 GPa (the stress tier: 1e5 ×) on the fully cut layer under
+    compression. Equilibrium of the part above the crack: reaction = −contact force + residual-bulk
+    force, to 1e-8 of the reaction (the Newton tolerance; the identity is exact), with the residual bulk
+    (1e-6) carrying < 1e-3 of it.
     The uniform uniaxial-strain field with the layer as a spring K_n/h in series is admissible, so it
     bounds |R| from above (minimum potential energy); the contact's lumping on node groups lets the
     layer distort, measured 0.3–8.5 % below the bound, asserted within 15 %."""

@@ -11,7 +11,6 @@ import csv
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -49,13 +48,16 @@ def run(script: Path, ranks: int, out: Path, *args: str, timeout: float = 1800) 
 
 
 def kill_after(script: Path, ranks: int, out: Path, delay: float, *args: str) -> None:
-    """Start the run and SIGKILL every process of it (launcher and ranks) after `delay` seconds."""
+    """Start the run and SIGKILL every process of it (launcher and ranks) after `delay` seconds; none
+    is left afterwards."""
     proc = subprocess.Popen(command(script, ranks, out, *args), cwd=ROOT, env=environment(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         proc.wait(timeout=delay)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
+        # the ranks are not in the launcher's process group (killed with it, they would run on,
+        # orphaned, or spin waiting for a dead peer); every process of this run names `out`
+        subprocess.run(["pkill", "-KILL", "-f", str(out)], check=False)
         proc.wait()
 
 
