@@ -11,10 +11,11 @@ DG0 fields, and the bulk forms only read them:
 b the element partition's bulk factor (docs/design.md, "The fast VMIB assembly"). Both fields are kept in
 Mandel notation, [ε₁₁, ε₂₂, ε₃₃, √2 ε₂₃, √2 ε₁₃, √2 ε₁₂], so that σ : ε is a dot product of 6-vectors and
 C a 6×6 matrix (not symmetric in general: a softening tangent has no major symmetry). C comes from
-ufl.diff of σ with respect to ε itself as a `ufl.variable` (the law sees exactly the strain the form
-path and the history see, so a bond at its history's tie decides alike), symmetrised in its strain
-index pair: ½(∂σ/∂ε_kl + ∂σ/∂ε_lk) is the derivative along a symmetric δε, the one `ufl.derivative`
-takes through u in the form path.
+ufl.diff of σ with respect to the six independent strain components as a `ufl.variable`, the law
+evaluated at the symmetric tensor made of them: entry by entry the strain the form path and the history
+see (no √2 round trip), so a bond at its history's tie decides alike; moving an off-diagonal component
+moves ε_kl and ε_lk together, the derivative along a symmetric δε that `ufl.derivative` takes through u
+in the form path.
 
 The fields are functions of u and the law's history, not state: a checkpoint or a rollback carries
 neither, and whoever assembles a form that reads them refreshes them first from the current u
@@ -45,12 +46,24 @@ def mandel(t: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
     return ufl.as_vector([t[i, j] if i == j else _R2 * t[i, j] for i, j in _PAIRS])
 
 
-def mandel_tangent(C: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
-    """The Mandel 6×6 matrix of a 3×3×3×3 UFL tangent ∂σ_ij/∂ε_kl of a symmetric σ, taken along
-    symmetric strains: c_I c_J ½(C_ijkl + C_ijlk), c = 1 on the diagonal pairs and √2 off it."""
+def strain_components(eps: ufl.core.expr.Expr) -> tuple[ufl.core.expr.Expr, ufl.core.expr.Expr]:
+    """(e, ε̂): e = `ufl.variable` of the six independent components of the symmetric strain `eps`
+    (ε_ij for ij in Mandel order, unscaled), and ε̂ the symmetric tensor made of them, equal to `eps`
+    entry by entry (no rounding)."""
+    e = ufl.variable(ufl.as_vector([eps[i, j] for i, j in _PAIRS]))
+    entry = {}
+    for k, (i, j) in enumerate(_PAIRS):
+        entry[i, j] = entry[j, i] = e[k]
+    return e, ufl.as_matrix([[entry[i, j] for j in range(3)] for i in range(3)])
+
+
+def mandel_tangent(sigma: ufl.core.expr.Expr, e: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
+    """The Mandel 6×6 tangent of a symmetric σ(ε̂) with respect to the strain components e
+    (`strain_components`): c_a ∂σ_ij/∂e_b / c_b, c = 1 on the diagonal pairs and √2 off it (moving e_b
+    off the diagonal moves both ε_kl and ε_lk: its derivative is twice the symmetrised one)."""
     scale = [1.0 if i == j else _R2 for i, j in _PAIRS]
-    return ufl.as_matrix([[scale[a] * scale[b] * 0.5 * (C[i, j, k, m] + C[i, j, m, k])
-                           for b, (k, m) in enumerate(_PAIRS)] for a, (i, j) in enumerate(_PAIRS)])
+    D = ufl.diff(ufl.as_vector([sigma[i, j] for i, j in _PAIRS]), e)
+    return ufl.as_matrix([[scale[a] / scale[b] * D[a, b] for b in range(6)] for a in range(6)])
 
 
 class CellStress:
@@ -64,18 +77,18 @@ class CellStress:
 
     def __init__(self, domain: mesh.Mesh, eps: ufl.core.expr.Expr, stress: StressLaw,
                  loading: StressLaw | None = None):
-        e = ufl.variable(eps)
+        e, strain = strain_components(eps)
         vectors, matrices = compat.dg0_space(domain, (6,)), compat.dg0_space(domain, (6, 6))
-        sigma = stress(e)
+        sigma = stress(strain)
         self.stress = fem.Function(vectors, name="cell_stress")
         self._stress = compat.expression(mandel(sigma), vectors)
         self.tangent = fem.Function(matrices, name="cell_tangent")
-        self._tangent = compat.expression(mandel_tangent(ufl.diff(sigma, e)), matrices)
+        self._tangent = compat.expression(mandel_tangent(sigma, e), matrices)
         self.loading_tangent: fem.Function | None = None
         self._loading: fem.Expression | None = None        # compiled on first use: path following only
         if loading is not None:
             self.loading_tangent = fem.Function(matrices, name="cell_loading_tangent")
-            self._loading_ufl = mandel_tangent(ufl.diff(loading(e), e))
+            self._loading_ufl = mandel_tangent(loading(strain), e)
 
     def update_stress(self) -> None:
         """σ at the current u into `stress`."""
