@@ -44,10 +44,13 @@ def test_traced_points_lie_on_the_closed_form_through_the_snap_back(traced, clos
     peak's u and F: the FE bar is exact for uniaxial strain, the curve's sampling and Newton's
     tolerance are far below), the path passes the turning point (the displacement falls over steps
     under dissipation control: the branch load control cannot follow) and the run ends separated,
-    with the reaction below 1 % of its peak and no step forced through."""
+    with the reaction below 1 % of its peak and no step forced through. The last state, the one that
+    ends the run, is held to the separation checks only: a last step whose Δτ exceeds what the layer
+    has left overshoots past full separation, beyond the closed form's range (whether it does is
+    decided at round-off: by how far above the end force the step before it stopped)."""
     out, rows, summary = traced
     u, force = column(rows, "displacement"), column(rows, "force")
-    distances = [closed_form.distance(a, b) for a, b in zip(u, force, strict=True)]
+    distances = [closed_form.distance(a, b) for a, b in zip(u[:-1], force[:-1], strict=True)]
     assert max(distances) < 0.01, max(distances)
     k = int(np.argmax(force))
     falling = np.diff(u[k:]) < 0
@@ -171,13 +174,15 @@ def test_demo_path_on_all_ranks_equals_one_rank(comm):
 
 
 def test_restart_resumes_the_dissipation_controlled_path(traced, module_tmp):
-    """A run that checkpoints every 20 steps, restarted from its last checkpoint into a new directory,
-    redoes the steps after it as the uninterrupted run did: the checkpoint carries λ, Δτ, the mode and
-    the dissipation so far. Same steps and modes; λ, force and total dissipation to 1e-10 (the same
-    computation from the same state; LU)."""
+    """A run that checkpoints once, two thirds along the path (a checkpoint at the last step would leave
+    nothing to redo), restarted from it into a new directory, redoes the steps after it as the
+    uninterrupted run did: the checkpoint carries λ, Δτ, the mode and the dissipation so far. Same
+    steps and modes; λ, force and total dissipation to 1e-10 (the same computation from the same
+    state; LU)."""
     _, reference, _ = traced
     first, again = Path(module_tmp) / "bar_checkpointed", Path(module_tmp) / "bar_restarted"
-    assert bar.main([*BAR, "--checkpoint-every", "20", "--out", str(first)]) == 0
+    every = 2 * len(reference) // 3          # one checkpoint, in dissipation control, steps after it
+    assert bar.main([*BAR, "--checkpoint-every", str(every), "--out", str(first)]) == 0
     MPI.COMM_WORLD.barrier()
     saved = json.loads((first / "checkpoint" / "state.json").read_text())
     assert saved["parts"]["stepper"]["mode"] == "dissipation" and saved["step"] >= 20
