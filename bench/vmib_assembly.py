@@ -50,6 +50,7 @@ DEFAULT_RULE = "bazant-oh-21"
 FULL_RULES = ["lebedev-14", "bazant-oh-21", "bazant-oh-33", "lebedev-86"]
 QUICK_RULES = ["lebedev-14"]
 PATHS = ("form", "expression")
+TARGET_NS = 100      # issue 11: the Jacobian per cell-direction
 
 
 def cpu_wall(action) -> tuple[float, float]:
@@ -347,6 +348,15 @@ def reading(res: dict) -> list[str]:
                  f"any law pays) {net['expression']:.0f} against {net['form']:.0f}. The tangent Expression "
                  f"alone is {per['expression_tangent_field']:.0f} ns/cd; the rest is the assembly of a "
                  "12×12 element matrix from a 6×6 field, about the elastic one.")
+        L.append(f"- The residual costs about the same on both paths (form / expression "
+                 f"{sp['residual_speedup']:.2f}): {per['form_residual']:.0f} against "
+                 f"{per['expression_residual']:.0f} ns/cd, the stress Expression taking the place of the "
+                 "form's own sum, at a fraction of the Jacobian's cost either way.")
+        verdict = "meets" if net["expression"] <= TARGET_NS else "misses"
+        total = "meets" if per["expression"] <= TARGET_NS else "misses"
+        L.append(f"- Against the target of {TARGET_NS} ns per cell-direction (issue 11): the law's part "
+                 f"(net) {verdict} it; the whole Jacobian {total} it at {sp['directions']} directions, "
+                 f"where the elastic assembly alone is {per['elastic']:.0f} ns/cd.")
     big = max(rows, key=lambda r: r["speed"]["directions"])["speed"]
     L.append(f"- The saving grows with the directions: {big['directions']} directions "
              f"{big['ns_per_cell_direction']['expression']:.0f} against "
