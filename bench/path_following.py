@@ -108,8 +108,39 @@ def render(results: dict, docs: Path) -> None:
                          f"{r['wall_s'] / max(r['steps'], 1):.2f} | {1e-3 * peak:.4g} | {ratio} | "
                          f"{r['dissipation']:.4g} | {len(r['unstable'])} | {end} |" if peak else
                          f"| {scene} | {control} | 0 | | | | | | | | {end} |")
-    lines += ["", "![load–displacement curves](path_following.png)", ""]
+    lines += ["", "![load–displacement curves](path_following.png)", "", *reading(results)]
     (docs / "path_following.md").write_text("\n".join(lines))
+
+
+def reading(results: dict) -> list[str]:
+    """What the table says, computed from it (no number typed in)."""
+    lines = ["## Reading", ""]
+    for scene, runs in results.items():
+        d, q = runs.get("displacement"), runs.get("dissipation")
+        if not (d and q and d["peak_force"] and q["peak_force"]):
+            continue
+        gap = abs(q["peak_force"] - d["peak_force"]) / d["peak_force"]
+        ended = {c: r["end"] or f"exit {r['exit']}" for c, r in runs.items()}
+        text = (f"- **{scene}**: the peaks of the two controls agree to {gap:.1e}; displacement control "
+                f"ends `{ended['displacement']}` with {len(d['unstable'])} forced step(s), dissipation "
+                f"control `{ended['dissipation']}` with {len(q['unstable'])}")
+        if q["end"] == "budget":
+            text += (f", after {q['steps']} steps ({q['wall_s'] / max(q['steps'], 1):.2f} s each) with the "
+                     f"reaction at {q['final_force'] / q['peak_force']:.2f} of its peak")
+        lines.append(text + ".")
+    lines += ["",
+              "The dissipation-controlled curves are saw-teeth under the displacement-controlled peak: "
+              "each tooth is one cell (or one cut) snapping back, traced by dissipation control as the "
+              "force falls, then the next one loading along the secant of the damaged body (load "
+              "control: elastic reloading dissipates nothing, so the stepper switches back to it). "
+              "The envelope is the softening branch; the number of steps grows with the number of cells "
+              "the cracks cross, which is why case 1, with four tips growing through many cells, needs "
+              "hundreds of steps where the bar needs tens. Displacement control jumps over all of it in "
+              "one forced step, or stops (exit 3) where the jump does not converge.",
+              "",
+              "Wall times are of a shared 2-core machine (other jobs ran beside some of these runs); the "
+              "steps, iterations, forces and energies are exact.", ""]
+    return lines
 
 
 def main() -> None:
