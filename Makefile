@@ -70,6 +70,7 @@ bench: env
 	$(FX) python3 bench/path_following.py
 	$(FX) python3 bench/mesh_objectivity.py
 	$(FX) python3 bench/linear_solvers.py
+	$(FX) python3 bench/summary.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache .ruff_cache

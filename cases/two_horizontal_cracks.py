@@ -99,13 +99,18 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
     flaws = [rectangle((L / 2, L / 2 + sign * (half - args.overlap / 2), z), (0, 0, 1), (0, 1, 0), half, L,
                        name=name) for sign, z, name in zip((-1, 1), planes, ("lower", "upper"), strict=True)]
     epm = ElementPartition(domain, contact(args), flaws=flaws, grow=True)
-    total = args.steps * args.increment * params.eps_t * L
-    centre = (L / 2, L / 2)
-    return Scene(domain, vmib_law(args, params),
-                 fixed=[Fixed(Face("zmin"), (2,)), Fixed(Point((*centre, 0.0)), (0, 1)),
-                        Fixed(Point((*centre, L)), (0, 1))],
-                 driven=[Displacement(Face("zmax"), 2, total)],
+    fixed, driven = supports(args, params)
+    return Scene(domain, vmib_law(args, params), fixed=fixed, driven=driven,
                  solver_options=solver_options(args), epm=epm, name="two_horizontal_cracks")
+
+
+def supports(args: argparse.Namespace, params: VMIBParameters) -> tuple[list[Fixed], list[Displacement]]:
+    """The bottom held in z, the nodes nearest the centres of the bottom and top faces in x and y, the
+    top pulled along z to the total displacement of the run (steps × increment × ε_t L)."""
+    centre = (L / 2, L / 2)
+    fixed = [Fixed(Face("zmin"), (2,)), Fixed(Point((*centre, 0.0)), (0, 1)),
+             Fixed(Point((*centre, L)), (0, 1))]
+    return fixed, [Displacement(Face("zmax"), 2, args.steps * args.increment * params.eps_t * L)]
 
 
 def main(argv: list[str]) -> int:
