@@ -60,6 +60,21 @@ def cpu_wall(action) -> tuple[float, float]:
     return time.process_time() - c, time.perf_counter() - t
 
 
+def other_benchmarks() -> list[str]:
+    """The other bench/ scripts running now (their timings and ours would mix), as `script args`."""
+    found = set()
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            args = [a.decode(errors="replace") for a in cmdline.read_bytes().split(b"\0") if a]
+        except OSError:
+            continue
+        if args and Path(args[0]).name.startswith("python"):
+            line = " ".join(args[1:])
+            if "bench/" in line and "vmib_assembly" not in line:
+                found.add(line)
+    return sorted(found)
+
+
 def median(samples: list[tuple[float, float]]) -> dict:
     cpu, wall = (np.array(v) for v in zip(*samples, strict=True))
     return {"cpu_s": cpu.tolist(), "wall_s": wall.tolist(), "median_cpu_s": float(np.median(cpu)),
@@ -201,8 +216,9 @@ def compile_once(rule_name: str, path: str) -> float:
 
 def load_step(nodes: int, rule_name: str, steps: int) -> dict:
     """Pre-peak load steps of a unit bar on rollers pulled along z (mean strain 0.4 ε_t, then `steps`
-    steps of 0.05 ε_t up to below the bond peak), timed per path, and one linear elastic assembly + LU
-    solve on the same mesh and conditions."""
+    steps of 0.05 ε_t up to below the bond peak) on each path, and a linear elastic assembly + LU solve
+    on the same mesh and conditions, timed interleaved (each step on every path, then the elastic
+    solve), so that a drift of the machine hits all alike."""
     from mpi4py import MPI
 
     from meshes.box import box_mesh
@@ -220,30 +236,11 @@ def load_step(nodes: int, rule_name: str, steps: int) -> dict:
         domain = box_mesh(MPI.COMM_SELF, (1.0, 1.0, 1.0), (nodes, nodes, nodes))
         return Scene(domain, law, fixed, [Displacement(Face("zmax"), 2, total)], name="bench_step")
 
-    out = {"nodes": nodes, "rule": rule_name, "fractions": [], "dofs": None}
-    fractions = [0.4 + 0.05 * k for k in range(1, steps + 1)]
-    out["fractions"] = fractions
-    for path in PATHS:
-        s = scene(VMIB(p, get_rule(rule_name), assembly=path))
+    scenes = {path: scene(VMIB(p, get_rule(rule_name), assembly=path)) for path in PATHS}
+    for s in scenes.values():
         s.set_load(0.4)
         assert s.solver.solve().converged
         s.hooks.commit()
-        records = []
-        for fraction in fractions:
-            s.set_load(fraction)
-            result = None
-
-            def solve(s=s):
-                nonlocal result
-                result = s.solver.solve()
-
-            cpu, wall = cpu_wall(solve)
-            assert result.converged
-            s.hooks.commit()
-            records.append({"cpu_s": cpu, "wall_s": wall, "iterations": result.iterations,
-                            "reaction": s.reactions()[0]})
-        out[path] = {"steps": records, "median_cpu_s": float(np.median([r["cpu_s"] for r in records]))}
-        out["dofs"] = s.space.dofmap.index_map.size_global * 3
     el = scene(Elastic(p.E, p.nu))
     el.set_load(0.5)
     n = el.newton
@@ -255,11 +252,27 @@ def load_step(nodes: int, rule_name: str, steps: int) -> dict:
         ksp.setOperators(n.A, n.A)
         ksp.solve(n.b, n.x)
 
-    samples = [cpu_wall(assemble_and_solve) for _ in range(steps + 1)][1:]
+    assemble_and_solve()                 # warm-up
+    fractions = [0.4 + 0.05 * k for k in range(1, steps + 1)]
+    records = {path: [] for path in PATHS}
+    elastic = []
+    for fraction in fractions:
+        for path, s in scenes.items():
+            s.set_load(fraction)
+            results = []
+            cpu, wall = cpu_wall(lambda s=s, out=results: out.append(s.solver.solve()))
+            assert results[0].converged
+            s.hooks.commit()
+            records[path].append({"cpu_s": cpu, "wall_s": wall, "iterations": results[0].iterations,
+                                  "reaction": s.reactions()[0]})
+        elastic.append(cpu_wall(assemble_and_solve))
     ksp.destroy()
-    out["elastic"] = median(samples)
+    out = {"nodes": nodes, "rule": rule_name, "fractions": fractions, "elastic": median(elastic),
+           "dofs": el.space.dofmap.index_map.size_global * 3}
     for path in PATHS:
-        out[path]["ratio_to_elastic"] = out[path]["median_cpu_s"] / out["elastic"]["median_cpu_s"]
+        cpu = float(np.median([r["cpu_s"] for r in records[path]]))
+        out[path] = {"steps": records[path], "median_cpu_s": cpu,
+                     "ratio_to_elastic": cpu / out["elastic"]["median_cpu_s"]}
     return out
 
 
@@ -274,7 +287,9 @@ def write_markdown(res: dict, md_path: Path, json_path: Path) -> None:
         f"Machine: {res['machine']['cpu']} ({res['machine']['cpu_count']} cores), DOLFINx "
         f"{res['machine']['dolfinx']}, JIT flags `{' '.join(res['machine']['jit_compile_args'])}`; "
         f"1-min load average {res['machine']['load_average_at_start'][0]:.1f} at the start and "
-        f"{res['machine']['load_average'][0]:.1f} at the end. Run time {res['runtime_s'] / 60:.1f} min.",
+        f"{res['machine']['load_average'][0]:.1f} at the end. Run time {res['runtime_s'] / 60:.1f} min. "
+        + ("Other benchmarks ran meanwhile: " + "; ".join(f"`{c}`" for c in res["other_benchmarks"])
+           + " (the timings mix)." if res["other_benchmarks"] else "No other benchmark ran meanwhile."),
         "",
         "`--vmib-assembly form` expands the sphere sum inside every element tensor; `--vmib-assembly "
         "expression` (the default) evaluates σ and C = ∂σ/∂ε once per cell into DG0 fields that the "
@@ -302,7 +317,9 @@ def write_markdown(res: dict, md_path: Path, json_path: Path) -> None:
         "elastic Jacobian's, the part a law's directions cost; the expression Jacobian is its tangent "
         "Expression plus the assembly of the form that reads the field (both columns timed separately "
         f"as well); medians of {res['config']['repeats']} interleaved repeats. *Agreement*: ‖A_form − "
-        "A_expression‖/‖A_form‖ (Frobenius) and the same for the residual vectors.",
+        "A_expression‖/‖A_form‖ (Frobenius) and the same for the residual vectors. On a shared virtual "
+        "machine the absolute times move from run to run (a run can be slowed throughout); the "
+        "speed-ups and the ratios to the elastic assembly, timed interleaved, are the numbers to compare.",
         "",
         f"Compile (fresh JIT cache, {res['compile_rule']}, wall time of building each path's Newton forms "
         "on a tiny mesh): " + ", ".join(f"{path} {res['compile'][path]:.1f} s" for path in PATHS) + ". "
@@ -324,7 +341,8 @@ def write_markdown(res: dict, md_path: Path, json_path: Path) -> None:
         "",
         f"Pre-peak steps from a mean strain of 0.4 ε_t in steps of 0.05 ε_t; the elastic reference is one "
         f"Jacobian and residual assembly and one MUMPS factorisation and solve on the same mesh "
-        f"(median {step['elastic']['median_cpu_s']:.3f} s). Reactions of the two paths agree to "
+        f"(median {step['elastic']['median_cpu_s']:.3f} s), timed after each step (steps and elastic "
+        f"solves interleaved). Reactions of the two paths agree to "
         f"{res['load_step_agreement']:.1e} (relative).",
         "",
         "## Reading it",
@@ -393,6 +411,7 @@ def main(argv: list[str] | None = None) -> int:
 
     t_start = time.perf_counter()
     load_start = list(os.getloadavg())
+    concurrent = other_benchmarks()
     nodes = args.nodes or (6 if args.quick else 16)
     repeats = args.repeats or (3 if args.quick else 15)
     names = QUICK_RULES if args.quick else FULL_RULES
@@ -420,7 +439,7 @@ def main(argv: list[str] | None = None) -> int:
     rule = QUICK_RULES[0] if args.quick else DEFAULT_RULE
     compile_s = compile_times(rule)
     log(f"compile ({rule}, fresh cache): {compile_s}")
-    step = load_step(6 if args.quick else 14, rule, 2 if args.quick else 4)
+    step = load_step(6 if args.quick else 10, rule, 2 if args.quick else 8)
     reactions = {path: np.array([r["reaction"] for r in step[path]["steps"]]) for path in PATHS}
     difference = np.abs(reactions["form"] - reactions["expression"]).max()
     agreement = float(difference / np.abs(reactions["form"]).max())
@@ -433,6 +452,7 @@ def main(argv: list[str] | None = None) -> int:
            "config": {"quick": args.quick, "nodes": nodes, "repeats": repeats, "timer": "CPU (process_time)",
                       "assembly_strain": "uniaxial, eps_xx = 0.8 eps_t, history committed",
                       "quadrature_degree": 1},
+           "other_benchmarks": sorted(set(concurrent + other_benchmarks())),
            "rules": rows, "compile": compile_s, "compile_rule": rule, "load_step": step,
            "load_step_agreement": agreement}
     res["runtime_s"] = time.perf_counter() - t_start
