@@ -4,7 +4,8 @@
     bin/fx python3 bench/linear_solvers.py --report bench/results/linear_solvers.json
 
 On cubes of 5-tet boxes of growing size, one pre-peak VMIB load step (bazant-oh-21, uniaxial strain to
-0.5 ε_t: a few Newton iterations, the assembly and the linear solves of a real step) is solved with
+0.5 ε_t: the displacements fix the homogeneous strain, so Newton takes one iteration, the tangent
+assembly, the solve and the residuals of a real step) is solved with
 `lu` and with `gmres`, alternately, three times each; the median wall times and their ratio per size.
 Serial (one rank): the ratio, not the seconds, is what carries to another machine.
 """
@@ -88,9 +89,21 @@ def main() -> None:
     for r in rows:
         lines.append(f"| {r['nodes']}³ | {r['dofs']:,} | {r['tets']:,} | {r['lu_newton']} / "
                      f"{r['gmres_newton']} | {r['lu_s']:.3g} | {r['gmres_s']:.3g} | {r['ratio']:.2f} |")
+    faster = [r for r in rows if r["ratio"] < 0.9]
+    first = f"{faster[0]['dofs']:,} unknowns" if faster else "none of these sizes"
+    below = [r for r in rows if r["dofs"] < AUTO_DOFS]
+    price = (f"; just below it ({below[-1]['dofs']:,} unknowns) a pre-peak step with MUMPS takes "
+             f"{1 / below[-1]['ratio']:.1f}× the GMRES one") if below else ""
     lines += ["", f"`--linear-solver auto` (the default) takes MUMPS below {AUTO_DOFS:,} unknowns and "
               "GMRES + GAMG above (rockfrac_fx.solver.AUTO_DOFS), and redoes a solve whose Krylov iterations "
-              "fail with MUMPS.", ""]
+              "fail with MUMPS.", "",
+              f"On a pre-peak step GMRES + GAMG is faster (ratio below 0.9) from {first} on. The threshold "
+              f"is set higher on purpose{price}: past a peak the tangents are indefinite and, beside "
+              "near-void cut cells, ill conditioned; MUMPS solves them as they come, while a failed "
+              "Krylov solve is redone with MUMPS and so costs both. On several ranks MUMPS factorises "
+              "redundantly (docs/reliability.md), so it does not speed up with the ranks while GAMG "
+              "does: a multi-rank run of a mesh near the threshold may do better with "
+              "`--linear-solver gmres`.", ""]
     (Path(args.docs) / "linear_solvers.md").write_text("\n".join(lines))
 
 
