@@ -210,10 +210,11 @@ class NewtonSolver:
             "ksp_error_if_not_converged": False,
         }
         if linear == "lu":
-            settings |= {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
             if self.comm.size > 1:   # reproducible: one sequential factorisation of the whole matrix per rank
-                settings |= {"pc_type": "redundant", "redundant_pc_type": "lu",
+                settings |= {"ksp_type": "preonly", "pc_type": "redundant", "redundant_pc_type": "lu",
                              "redundant_pc_factor_mat_solver_type": "mumps"}
+            else:
+                settings |= {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
         else:
             settings |= {
                 "ksp_type": linear, "ksp_rtol": o.ksp_rtol, "ksp_atol": 0.0, "ksp_max_it": 2000,

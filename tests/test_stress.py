@@ -88,12 +88,13 @@ def test_killed_at_random_and_resumed_runs_repeat_the_uninterrupted_one(tmp_path
     (1e-12: reproducible solves from an exact checkpoint; measured bit-identical)."""
     rng = np.random.default_rng(SEED + ranks)
     reference = tmp_path / "reference"
+    run(BAR, ranks, tmp_path / "warm-up", "--checkpoint-every", "1")   # the JIT cache, so `wall` is a rerun's
     wall = run(BAR, ranks, reference, "--checkpoint-every", "1")
     expected = history(reference)
     trials = []
     for trial in range(KILLS):
         out = tmp_path / f"killed_{trial}"
-        delay = float(rng.uniform(0.3, 1.0) * wall)
+        delay = float(rng.uniform(0.2, 0.9) * wall)
         kill_after(BAR, ranks, out, delay, "--checkpoint-every", "1")
         ck = out / "checkpoint"
         left = sorted(p.name for p in ck.iterdir() if p.name.endswith(".tmp")) if ck.exists() else []
