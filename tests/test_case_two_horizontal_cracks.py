@@ -15,8 +15,11 @@ from rockfrac_fx.validate import ParameterError
 
 # ny + nz even: the mesh is invariant under the scene's half-turn about the x axis. lebedev-14 integrates
 # the elastic tensor exactly (degree 5 ≥ 4); 4 steps of 0.2 ε_t·L reach past the first growth.
+# Displacement control: these tests read the first growth, which both controls reach alike (the
+# post-peak path, which dissipation control traces cell by cell, is bench/path_following.py's).
 NODES = (6, 8, 12)
-ARGS = ["--nodes", *map(str, NODES), "--rule", "lebedev-14", "--steps", "4", "--increment", "0.2"]
+ARGS = ["--nodes", *map(str, NODES), "--rule", "lebedev-14", "--steps", "4", "--increment", "0.2",
+        "--control", "displacement"]
 
 
 @pytest.fixture(scope="module")
