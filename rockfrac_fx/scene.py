@@ -27,7 +27,7 @@ from rockfrac_fx.materials.elastic import strain
 from rockfrac_fx.path import DissipationControl
 from rockfrac_fx.solver import NewtonSolver, Solver, SolverOptions, TangentForm
 from rockfrac_fx.state import State, Stateful
-from rockfrac_fx.stepping import PathControl, StepHooks
+from rockfrac_fx.stepping import Events, PathControl, StepHooks
 from rockfrac_fx.validate import ParameterError, check_finite_range
 
 # P1 strains are constant per cell: one quadrature point integrates every bulk term exactly.
@@ -102,6 +102,7 @@ class Scene:
             self.solver = self.volume_control
             hooks.append(self.volume_control)
         self.path: PathControl | None = None
+        self.events: Events | None = self.material.events if driven else None
         if driven:
             law_dissipation = tangent = None
             if self.material.dissipation is not None:

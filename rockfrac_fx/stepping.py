@@ -25,6 +25,10 @@ there); and falls back to the recovery of phase 3 only where both controls fail 
 steps (docs/design.md §8). Δτ adapts to the
 Newton iterations: Δτ ← Δτ · 0.5^((n − n_opt)/4). The run ends when λ reaches 1 or the reaction has
 fallen below `end_force_fraction` of its peak (full separation).
+
+A staggered law with brittle onsets (`Problem.events`, the damage law) has no dissipation to prescribe
+in a solve; its dissipation control is **event control**: each step scales the load to the next
+cell's onset and starts that cell alone (sequentially linear analysis; docs/design.md §8).
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ from rockfrac_fx.state import State, Stateful, rollback, snapshot
 from rockfrac_fx.validate import check_choice, check_finite_range, check_int_range
 
 CONTROLS = ("displacement", "dissipation")
-LOAD, DISSIPATION = "load", "dissipation"      # the mode of one step (history.csv's `control`)
+LOAD, DISSIPATION, EVENT = "load", "dissipation", "event"   # how a step is controlled (history's `control`)
 
 
 class StepHooks(Protocol):
@@ -109,6 +113,22 @@ class PathControl(Protocol):
         """The dissipation the law's history changes in the current trial state [J] (0: not known)."""
 
 
+class Events(Protocol):
+    """A staggered law whose history starts in discrete events (the damage law's onsets), for event
+    control. Both methods are collective."""
+
+    def scale(self) -> float:
+        """The smallest factor by which the current strain field, scaled, starts the next event (inf:
+        none can)."""
+
+    def arm(self) -> None:
+        """The current state is an event (scale 1): the next commit starts it."""
+
+    def hold(self, on: bool) -> None:
+        """While on, a commit starts no event but an armed one (the history already started follows the
+        strain as always)."""
+
+
 class Problem(Protocol):
     """What the load stepper drives (a rockfrac_fx.scene.Scene)."""
 
@@ -116,6 +136,7 @@ class Problem(Protocol):
     solver: Solver                      # Newton at a prescribed load fraction
     hooks: StepHooks
     path: PathControl | None            # dissipation control, where displacements are driven
+    events: Events | None               # event control of a staggered law (None: the law has none)
     stateful: list[Stateful]            # what a step rollback restores
 
     def set_load(self, fraction: float) -> None: ...
@@ -158,6 +179,9 @@ class StepperOptions:
     min_dissipation: float = 1 / 4096  # smallest Δτ, as a fraction of the first one
     max_dissipation_ratio: float = 4.0   # reject a step whose law dissipates more than this × Δτ
     end_force_fraction: float = 0.0  # end (separated) once |reaction| < this × its peak (0: never)
+    event_tolerance: float = 1e-6    # event control: the load of an event is settled when the next
+    #                                  event's scale is 1 to this (contact changes make it iterate)
+    event_iterations: int = 8        # ... in at most this many solves
 
     def __post_init__(self):
         check_finite_range("max_step", self.max_step, low=0.0, high=1.0, low_open=True)
@@ -173,6 +197,8 @@ class StepperOptions:
         check_finite_range("min_dissipation", self.min_dissipation, low=0.0, high=1.0, low_open=True)
         check_finite_range("max_dissipation_ratio", self.max_dissipation_ratio, low=1.0)
         check_finite_range("end_force_fraction", self.end_force_fraction, low=0.0, high=1.0, high_open=True)
+        check_finite_range("event_tolerance", self.event_tolerance, low=0.0, high=0.1, low_open=True)
+        check_int_range("event_iterations", self.event_iterations, low=1)
 
 
 @dataclass
@@ -295,11 +321,17 @@ class LoadStepper:
         why = "" if result.converged else f"Newton {result.reason_name} (KSP {result.ksp_reason_name})"
         return _Outcome(result.converged, why, result, result.iterations, result.linear_iterations)
 
-    def _advance(self, dissipation_controlled: bool, size: float, start) -> _Outcome:
-        """Phase 1: solve the step of `size` (Δτ under dissipation control, else Δλ) from the committed
-        state, whose work pair is `start`; accept it."""
+    def _advance(self, kind: str, size: float, start) -> tuple[_Outcome, str] | None:
+        """Phase 1: solve the step of `size` (Δτ under dissipation control, Δλ under load control; event
+        control has none) from the committed state, whose work pair is `start`; accept it. Returns the
+        outcome and how the step was controlled in the end (a load step that passes an onset of a law
+        with events becomes that event), or None: event control has no event before the full load."""
         p, o = self.problem, self.options
-        if dissipation_controlled:
+        if kind == EVENT:
+            out = self._advance_event()
+            if out is None:
+                return None
+        elif kind == DISSIPATION:
             p.path.begin(size, start)
             out = self._solve(p.path.solver)
             if out.ok:
@@ -313,8 +345,42 @@ class LoadStepper:
         else:
             p.set_load(self.fraction + size)
             out = self._solve(p.solver)
+            if out.ok and self._events() is not None and p.events.scale() < 1.0 - o.event_tolerance:
+                event = self._advance_event()    # an onset inside the step: go back to it
+                if event is not None:
+                    kind, out = EVENT, out.then(event)
         if out.ok:
             out.ok, out.why = p.hooks.accept()
+        return out, kind
+
+    def _events(self) -> Events | None:
+        """The problem's events where event control is on (dissipation control of a law with events)."""
+        return self.problem.events if self.options.control == "dissipation" else None
+
+    def _advance_event(self) -> _Outcome | None:
+        """Event control (sequentially linear analysis: Rots & Invernizzi 2004): between events a
+        staggered law is a secant solid, positively homogeneous of degree 1 in the load, so scaling the
+        load by the next event's scale s reaches that event exactly; contact changes on the way make it
+        iterate, λ ← λ s, until s = 1 to `event_tolerance`. The load may fall (s < 1: cells past their
+        onset after the last event's release) or rise. None: no event before the full load."""
+        p, o = self.problem, self.options
+        out = _Outcome(True)
+        lam = p.load_fraction()
+        for _ in range(o.event_iterations):
+            scale = p.events.scale()
+            if abs(scale - 1.0) <= o.event_tolerance:
+                p.events.arm()
+                return out
+            if not math.isfinite(scale) or lam * scale >= 1.0:
+                return None
+            lam *= scale
+            p.set_load(lam)
+            out = out.then(self._solve(p.solver))
+            if not out.ok:
+                return out
+        scale = p.events.scale()
+        p.events.arm()                           # the state reached: its cells past their onset start
+        out.notes.append(f"event load settled to {abs(scale - 1.0):.2g} in {o.event_iterations} solves")
         return out
 
     def _settle(self, mode: str, pair) -> _Outcome:
@@ -330,7 +396,7 @@ class LoadStepper:
         only where the fixed load has no equilibrium."""
         p, o = self.problem, self.options
         out = _Outcome(True)
-        by_dissipation = mode == DISSIPATION
+        by_dissipation = mode in (DISSIPATION, EVENT)
         staggered = by_dissipation and not p.path.implicit
         while True:
             stored = p.path.energy() if by_dissipation else 0.0
@@ -402,14 +468,17 @@ class LoadStepper:
         return None
 
     # the step -------------------------------------------------------------------------------------
-    def _size(self) -> tuple[bool, float, bool]:
-        """(whether the advance is dissipation-controlled, its size: Δτ or Δλ, whether it is the smallest
-        allowed)."""
-        o = self.options
-        if self.mode == DISSIPATION and self.problem.path.implicit:
-            return True, self.amount, self.amount <= o.min_dissipation * self.first_amount * (1 + 1e-12)
+    def _size(self) -> tuple[str, float, bool]:
+        """(how the advance is controlled: LOAD, DISSIPATION or EVENT; its size: Δλ or Δτ (EVENT: none);
+        whether it is the smallest allowed (an event always is: it has no size to cut back))."""
+        o, p = self.options, self.problem
+        if self.mode == DISSIPATION and p.path.implicit:
+            smallest = o.min_dissipation * self.first_amount * (1 + 1e-12)
+            return DISSIPATION, self.amount, self.amount <= smallest
+        if self.mode == DISSIPATION and self._events() is not None:
+            return EVENT, 0.0, True
         size = min(self.increment, 1.0 - self.fraction)
-        return False, size, size <= o.min_step * (1 + 1e-12)
+        return LOAD, size, size <= o.min_step * (1 + 1e-12)
 
     def _step(self, start) -> _Step | str:
         """One converged step from the committed state (work pair `start`), or the failure message
@@ -419,8 +488,18 @@ class LoadStepper:
         cutbacks, switched = 0, set()
         while True:
             mode = self.mode
-            by_dissipation, size, at_min = self._size()
-            out = self._advance(by_dissipation, size, start)
+            kind, size, at_min = self._size()
+            if p.events is not None:
+                p.events.hold(self._events() is not None)
+            advanced = self._advance(kind, size, start)
+            if advanced is None:                      # no event before the full load: load control
+                rollback(p.stateful, saved)
+                self.mode, self.increment = LOAD, min(self.increment, 1.0 - self.fraction)
+                continue
+            out, kind = advanced
+            if kind == EVENT:
+                mode = self.mode = DISSIPATION        # event control from the first event on
+            by_dissipation = kind == DISSIPATION
             unstable = False
             if (not out.ok and mode == LOAD and at_min and o.accept_at_min_step and out.result is not None
                     and out.result.converged):
@@ -438,9 +517,9 @@ class LoadStepper:
                 if pair is not None:
                     out.dissipation = dissipated(start, pair)
                 advance = out.iterations
-                out = out.then(self._settle(mode, pair))
+                out = out.then(self._settle(kind if kind == EVENT else mode, pair))
                 if out.ok:
-                    return _Step(out, cutbacks, unstable, mode, advance)
+                    return _Step(out, cutbacks, unstable, kind if kind == EVENT else mode, advance)
             rollback(p.stateful, saved)
             if by_dissipation and p.path.solver.undetermined:
                 # an elastic state (e.g. unloaded by a cut): it must reload before it dissipates again
@@ -520,6 +599,8 @@ class LoadStepper:
             if o.control == "dissipation" and dissipation > 0 and share >= o.switch_fraction:
                 self._to_dissipation(dissipation, f"the step dissipated {dissipation:.4g} J, {share:.2g} of "
                                                   "its work")
+            return
+        if step.mode == EVENT:               # event control follows reloading too: no switch back
             return
         factor = min(0.5 ** ((step.advance_iterations - o.optimal_iterations) / 4), 2.0) if o.adapt else 1.0
         if abs(increment) > o.max_step:     # no larger load steps than load control would take

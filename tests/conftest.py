@@ -25,11 +25,13 @@ def pytest_collection_modifyitems(config, items):
     skip_stress = pytest.mark.skip(reason="stress tier: runs with --stress (make test-stress)")
     stress = config.getoption("--stress")
     for item in items:
-        if "stress" in item.keywords and not stress:
+        # the markers, not item.keywords: keywords hold the test's name and parameters too, so a test
+        # named "..._serial_equals_parallel" or parametrised "stress" would be skipped by its name
+        if item.get_closest_marker("stress") is not None and not stress:
             item.add_marker(skip_stress)
-        if "serial" in item.keywords and size > 1:
+        if item.get_closest_marker("serial") is not None and size > 1:
             item.add_marker(skip_serial)
-        if "parallel" in item.keywords and size == 1:
+        if item.get_closest_marker("parallel") is not None and size == 1:
             item.add_marker(skip_parallel)
 
 

@@ -13,9 +13,11 @@ fails first):
 """
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
+from dolfinx import fem
 from mpi4py import MPI
 
 from meshes.box import box_mesh
@@ -122,6 +124,37 @@ def test_update_is_monotone_and_capped():
     assert list(D) == [0.5, 0.99, 0.97]
 
 
+@pytest.mark.parametrize("onset", ["strain", "stress"])
+def test_onset_scale_is_where_the_damage_of_a_cell_starts(onset):
+    """onset_scale s: damage_update(f ε, 0) is 0 for every f on a grid up to s (1 − 1e-9) and positive
+    at s (1 + 1e-9) (the 1e-9 margins dwarf the ~1e-15 round-off of the ratios); a cell with s = inf
+    is not damaged even at 1e6 ε. 4,000 random strain states and heterogeneous strengths; closed
+    forms in uniaxial stress: s = σ_t/σ in tension, s = σ_c/|σ| in compression (stress onset)."""
+    rng = np.random.default_rng(7)
+    n = 4000
+    eps = rng.normal(size=(n, 3, 3)) * 1e-4
+    eigs = np.linalg.eigvalsh(0.5 * (eps + eps.transpose(0, 2, 1)))
+    p = {"E": rng.uniform(0.5, 2.0, n) * E, "nu": NU, "sigma_t": rng.uniform(0.5, 2.0, n) * SIGMA_T,
+         "sigma_c": rng.uniform(0.5, 2.0, n) * SIGMA_C, "phi": PHI, "lam": LAM, "tension_onset": onset}
+    s = damage.onset_scale(eigs, **p)
+    finite = np.isfinite(s)
+    assert 0.5 * n < finite.sum() < n
+
+    def damaged(factor):
+        return damage.damage_update(eigs * np.asarray(factor)[..., None], np.zeros(n), **p, D_max=0.99) > 0
+
+    assert np.all(damaged(np.where(finite, s * (1 + 1e-9), 1.0))[finite])
+    for f in np.linspace(0.05, 1 - 1e-9, 40):
+        assert not np.any(damaged(np.where(finite, s * f, 1.0))[finite])
+    assert not np.any(damaged(np.full(n, 1e6))[~finite])
+    if onset == "stress":
+        sigma = 0.3 * SIGMA_T
+        uniaxial = principal_strains_of([[sigma, 0.0, 0.0], [-sigma, 0.0, 0.0]])
+        q = {"E": E, "nu": NU, "sigma_t": SIGMA_T, "sigma_c": SIGMA_C, "phi": PHI, "lam": LAM}
+        np.testing.assert_allclose(damage.onset_scale(uniaxial, **q, tension_onset="stress"),
+                                   [SIGMA_T / sigma, SIGMA_C / sigma], rtol=1e-12)
+
+
 def test_crack_normals():
     """Random principal frames: tension normal = ± most tensile direction e3; shear normal at α = 45° −
     φ/2 from e3 and 90° − α from e1, normal to e2 (unit vectors: 1e-12)."""
@@ -207,8 +240,8 @@ class OnPath:
 
     def __init__(self, scene, path):
         self.scene, self.follow, self.fraction = scene, path, 0.0
-        self.u, self.solver, self.hooks, self.stateful, self.path = (scene.u, scene.solver, scene.hooks,
-                                                                     scene.stateful, None)
+        self.u, self.solver, self.hooks, self.stateful = scene.u, scene.solver, scene.hooks, scene.stateful
+        self.path = self.events = None
 
     def set_load(self, fraction):
         self.fraction = fraction
@@ -276,6 +309,35 @@ def test_accept_bounds_newly_damaged_cells(comm):
     (step,) = report.unstable_steps
     record = report.records[step - 1]
     assert record.increment == pytest.approx(0.1) and record.fraction > 1 / 2.2 > record.fraction - 0.1
+
+
+def test_event_control_starts_the_weakest_cells_at_their_onset(comm):
+    """Event control (--control dissipation of a law with events) on a box in uniaxial stress, σ_t a DG0
+    field rising with the cell centroid's height, σ_t = S (1 + z_c / 4), stress onset. Until the first
+    onset the box is linear, σ = E U λ / L in every cell, so the first damage is at
+    λ* = min σ_t L / (E U) exactly. Steps of 0.1 with λ* = 0.43: step 5 passes the onset and goes back
+    to it (one scaling of a linear response: λ* to the Newton rtol, asserted to 1e-8), and it starts
+    exactly the cells with σ_t ≤ (1 + event_group) min σ_t — the lowest tets of the bottom layer; the
+    next tets up are 3 % stronger, so the group of 1 % holds those alone."""
+    domain = box_mesh(comm, LENGTHS, (3, 3, 5))
+    strength = fem.Function(compat.dg0_space(domain))
+    strength.interpolate(lambda x: SIGMA_T * (1 + x[2] / 4))      # DG0: the value at the centroid
+    law = Damage(params(sigma_t=strength, tension_onset="stress"))
+    n = compat.owned_cells(domain)
+    owned = strength.x.array[:n]
+    weakest = comm.allreduce(float(owned.min()), op=MPI.MIN)
+    lam_star = 0.43
+    total = weakest * LENGTHS[2] / (E * lam_star)
+    options = SolverOptions(atol=1e-12 * SIGMA_C)
+    scene = Scene(domain, law, rollers(), [Displacement(Face("zmax"), 2, total)], solver_options=options)
+    stepper = LoadStepper(scene, replace(fixed_steps(10), control="dissipation"))
+    report = stepper.run(max_steps=5)
+    assert [r.control for r in report.records] == ["load"] * 4 + ["event"]
+    assert report.records[-1].fraction == pytest.approx(lam_star, rel=1e-8)
+    group = owned <= (1 + law.event_group) * weakest
+    started = owned_damage(law) > 0
+    assert comm.allreduce(int(group.sum()), op=MPI.SUM) >= 1
+    assert np.array_equal(started, group)
 
 
 # ---------------------------------------------------------------- material-point driver

@@ -20,7 +20,7 @@ from dolfinx import fem, mesh
 
 from rockfrac_fx.materials.cell_stress import CellStress
 from rockfrac_fx.state import Stateful
-from rockfrac_fx.stepping import NoHooks, StepHooks
+from rockfrac_fx.stepping import Events, NoHooks, StepHooks
 
 CutCandidates = Callable[[], tuple[np.ndarray, np.ndarray | None]]
 """() -> (owned local cells to cut, their unit crack normals (k, 3), or None: the element partition
@@ -37,6 +37,9 @@ class Material:
     #   the tangent path following linearises at a committed state
     hooks: StepHooks = field(default_factory=NoHooks)
     state: Stateful | None = None                   # the history a checkpoint and a rollback carry
+    events: Events | None = None
+    #   a staggered law whose history starts in discrete events (the damage law's onsets): the event
+    #   control of its post-peak path (rockfrac_fx.stepping)
     secant: Callable[[ufl.core.expr.Expr], ufl.core.expr.Expr] | None = None
     #   secant(δε): the stress of the current history acting on δε (linear in δε), the robust fallback
     #   operator of a last-resort secant iteration

@@ -162,6 +162,45 @@ def damage_update(strain_eigs: np.ndarray, D_old: np.ndarray, E, nu, sigma_t, si
     return np.maximum(D_old, np.clip(trial, 0.0, D_max))
 
 
+def onset_scale(strain_eigs: np.ndarray, E, nu, sigma_t, sigma_c, phi, lam,
+                tension_onset: str = "strain") -> np.ndarray:
+    """Per cell, the smallest factor s > 0 (an infimum) such that the strain scaled by s damages an
+    undamaged cell: damage_update(s ε, 0) > 0 for every s above it; inf where no s does.
+
+    Every measure of the criteria is positively homogeneous of degree 1 in ε, so each branch is a
+    ratio (docs/design.md §5):
+
+        tension:  m_t = σ̃_c / σ_t (stress onset) or E ε_c / σ_t (strain onset), needs ε_c > 0,
+                  s_t = max(1/m_t, λ σ_t / (E ε_c))      (the second: D_t > 0)
+        shear:    m_s = F / σ_c, needs ε1 = −ε_a > 0,
+                  s_s = max(1/m_s, λ σ_c / (E ε1)),  valid only below the tension onset 1/m_t
+                  (tension has priority: above it the tensile formula applies)
+
+    and s = min(s_t, s_s). Material arguments as damage_update.
+    """
+    n = len(strain_eigs)
+    E, sigma_t, sigma_c, lam = (np.broadcast_to(np.asarray(x, dtype=float), (n,))
+                                for x in (E, sigma_t, sigma_c, lam))
+    s = effective_principal_stresses(strain_eigs, E, nu)
+    e_c, e_1 = strain_eigs[:, 2], -strain_eigs[:, 0]
+    m_t = s[:, 2] / sigma_t if tension_onset == "stress" else E * e_c / sigma_t
+    m_s = mohr_coulomb(-s[:, 0], -s[:, 2], phi) / sigma_c
+
+    def ratio(num, den):
+        return np.divide(num, den, out=np.full(n, np.inf), where=den > 0)
+
+    onset_t = ratio(np.ones(n), m_t)
+    s_t = np.where((m_t > 0) & (e_c > 0), np.maximum(onset_t, ratio(lam * sigma_t, E * e_c)), np.inf)
+    s_s = np.where((m_s > 0) & (e_1 > 0), np.maximum(ratio(np.ones(n), m_s), ratio(lam * sigma_c, E * e_1)),
+                   np.inf)
+    return np.minimum(s_t, np.where(s_s < onset_t, s_s, np.inf))
+
+
+def _at(params: dict, cells: np.ndarray) -> dict:
+    """damage_update's material arguments restricted to `cells` (per-cell arrays sliced, numbers kept)."""
+    return {k: v[cells] if isinstance(v, np.ndarray) else v for k, v in params.items()}
+
+
 def _canonical(vectors: np.ndarray) -> np.ndarray:
     """Flip each (n, 3) vector so its largest-magnitude component is positive (a deterministic sign)."""
     k = np.argmax(np.abs(vectors), axis=1)
@@ -194,20 +233,24 @@ class Damage:
 
     max_new_damaged: how many cells may start to damage (D from 0 to > 0) in one step before the stepper
     is asked to cut back (None: no bound). change_tol: an update of D larger than this in a cell counts
-    as a change that makes the stepper re-solve the same load.
+    as a change that makes the stepper re-solve the same load. event_group: under event control
+    (rockfrac_fx.stepping), the cells whose onsets lie within this relative load of the next one start
+    with it, as one event.
     """
 
     name = "damage"
 
     def __init__(self, params: DamageParameters | None = None, max_new_damaged: int | None = None,
-                 change_tol: float = 1e-6):
+                 change_tol: float = 1e-6, event_group: float = 1e-2):
         self.params = params or DamageParameters()
         self.params.check()
         if max_new_damaged is not None:
             check_int_range("max_new_damaged", max_new_damaged, low=0)
         check_finite_range("change_tol", change_tol, low=0.0, high=1.0, low_open=True)
+        check_finite_range("event_group", event_group, low=0.0, high=1.0)
         self.max_new_damaged = max_new_damaged
         self.change_tol = change_tol
+        self.event_group = event_group
 
     def build(self, domain, eps, cut_mask: Callable[[], np.ndarray] | None = None) -> Material:
         """The damage material of `domain` (rockfrac_fx.materials.base); with `cut_mask`, D changes in
@@ -219,7 +262,7 @@ class Damage:
         self.history = DamageHistory(self, domain, eps, cut_mask)
         E, nu = self.const["E"], self.const["nu"]
         return Material(stress(eps, self.D, E, nu), hooks=self.history, state=self.history,
-                        output=self.D, damage=lambda: self.D.x.array,
+                        events=self.history, output=self.D, damage=lambda: self.D.x.array,
                         cut_candidates=self.history.cut_candidates, parameters=self.summary(domain))
 
     def summary(self, domain) -> dict:
@@ -266,6 +309,7 @@ class DamageHistory:
         self._d_dofs = compat.cell_dofs(law.D.function_space)[0][:, 0]
         self.mode = np.zeros(len(self._d_dofs), dtype=np.int8)   # mode of the last increase of D
         self._changes = 0
+        self._hold = self._armed = False     # event control (scale, hold): transient, set every step
         # bool per local cell, cut or not (an element partition's). A cut cell's bulk stress is scaled
         # to a residual, so its D no longer matters and its changes do not count as post-step changes
         # (they would force re-solves that change nothing).
@@ -305,8 +349,58 @@ class DamageHistory:
     def accept(self) -> tuple[bool, str]:
         return within_limit(self.newly_damaged, self.law.max_new_damaged, "newly damaged", "max_new_damaged")
 
+    # Events (rockfrac_fx.stepping): the onsets, one event at a time ----------------------------------
+    def _onset_scales(self, eigs: np.ndarray, D_old: np.ndarray) -> np.ndarray:
+        """onset_scale of every local cell; inf where the cell is damaged already or cut."""
+        p = self.parameters()
+        scales = onset_scale(eigs, **{k: p[k] for k in ("E", "nu", "sigma_t", "sigma_c", "phi", "lam",
+                                                       "tension_onset")})
+        scales[D_old > 0] = np.inf
+        if self.cut_mask is not None:
+            scales[self.cut_mask()] = np.inf
+        return scales
+
+    def scale(self) -> float:
+        """The smallest factor by which the current strain field, scaled, starts the damage of an
+        undamaged, uncut owned cell (inf: none can start). Collective."""
+        eigs, D_old = np.linalg.eigvalsh(self._cell_strains()), self.damage()
+        local = self._onset_scales(eigs, D_old)[: self.n_owned]
+        return float(self.comm.allreduce(float(local.min()) if local.size else np.inf, op=MPI.MIN))
+
+    def arm(self) -> None:
+        """The current state is an event (its scale is 1): the next commit starts the onsets within
+        `event_group` of it."""
+        self._armed = True
+
+    def hold(self, on: bool) -> None:
+        """While on, a commit starts the damage of no cell but those of an armed event; cells damaged
+        already follow their strain as always."""
+        self._hold, self._armed = on, False
+
+    def _held(self, eigs: np.ndarray, D_old: np.ndarray, D_new: np.ndarray) -> np.ndarray:
+        """D_new under hold: no onset but an armed event's, whose cells (scale within event_group of the
+        smallest, taken at least 1) start at their onset (the strain scaled up to it, so that round-off
+        in the event's load cannot leave them undamaged)."""
+        fresh = D_old == 0
+        D_new = np.where(fresh, D_old, D_new)
+        if not self._armed:
+            return D_new
+        self._armed = False
+        scales = self._onset_scales(eigs, D_old)
+        local = scales[: self.n_owned]
+        smallest = self.comm.allreduce(float(local.min()) if local.size else np.inf, op=MPI.MIN)
+        if not np.isfinite(smallest):
+            return D_new
+        event = scales <= max(smallest, 1.0) * (1.0 + self.law.event_group)
+        factor = np.maximum(scales[event], 1.0) * (1.0 + 1e-9)
+        D_new[event] = damage_update(eigs[event] * factor[:, None], D_old[event],
+                                     **_at(self.parameters(), event))
+        return D_new
+
     def commit(self) -> None:
         eigs, D_old, D_new = self._trial()
+        if self._hold:
+            D_new = self._held(eigs, D_old, D_new)
         raised = D_new > D_old
         p = self.parameters()
         mode = failure_mode(eigs, p["E"], p["nu"], p["sigma_t"], p["sigma_c"], p["phi"], p["tension_onset"])
