@@ -63,7 +63,8 @@ def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation")
                  "imposed displacement; past a snap-back it can only cut back, break cells explicitly or "
                  "jump) or dissipation (from the first dissipating steps on each step dissipates a "
                  "prescribed energy and the imposed displacement is an unknown: the snap-back branch "
-                 "is traced)")
+                 "is traced; for the damage law, event control: each step scales the load to the next "
+                 "cell's onset)")
     checked(p, "--end-force", type=float, default=0.01,
             check=lambda v: check_finite_range("end-force", v, low=0.0, high=1.0, high_open=True),
             help="end the run (exit 0, summary.json end = separated) once the reaction has fallen below "

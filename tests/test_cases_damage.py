@@ -250,8 +250,8 @@ def test_prism_first_damage_at_the_rim_and_wings_steeper_than_the_flaw(comm):
 
 
 def test_prism_outputs_agree(comm, shared_tmp):
-    """A short run through the onset on the coarse mesh (5 steps of 7.1e-3 mm: the first rock cells fail
-    at ~0.022 mm on this mesh, step 4, and grow the crack at step 5):
+    """A short run through the onset on the coarse mesh (5 displacement-controlled steps of 7.1e-3 mm:
+    the first rock cells fail at ~0.022 mm on this mesh, step 4, and grow the crack at step 5):
     summary.json, history.csv, the crack files and the figures exist, and agree: the summary's cut cells
     and crack area equal the last history row; the last crack file holds that many polygons, whose areas
     (recomputed from their vertices) sum to the crack area (1e-9 relative); the crack area starts at
@@ -259,7 +259,8 @@ def test_prism_outputs_agree(comm, shared_tmp):
     disc edge: its scale is h/a = 30 % at 6 mm cells on a 20 mm radius; 35 % is that with a margin); the
     summary's milestones are the history's."""
     out = Path(shared_tmp) / "prism"
-    assert prism.main(PRISM_MESH + ["--steps", "5", "--increment", "0.0071", "--out", str(out)]) == 0
+    argv = ["--steps", "5", "--increment", "0.0071", "--control", "displacement", "--out", str(out)]
+    assert prism.main(PRISM_MESH + argv) == 0
     if comm.rank != 0:
         return
     rows = history(out)
