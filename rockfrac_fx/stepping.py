@@ -586,7 +586,10 @@ class LoadStepper:
         """After a converged step: the next increment and mode. The mode switches on the share of the
         step's work it dissipated, ΔD/ΔW = ½ (1 − tangent/secant stiffness) for a secant-unloading
         structure: to dissipation control at `switch_fraction`, back at `reload_fraction` (and λ
-        growing): a hysteresis, so that the modes do not alternate."""
+        growing): a hysteresis, so that the modes do not alternate. Event control has no increment
+        and follows reloading too: it keeps the load step for when it hands over, and its mode."""
+        if step.mode == EVENT:
+            return
         o, out = self.options, step.out
         dissipation = out.dissipation
         share = dissipation / work if work > 0 else math.inf
@@ -599,8 +602,6 @@ class LoadStepper:
             if o.control == "dissipation" and dissipation > 0 and share >= o.switch_fraction:
                 self._to_dissipation(dissipation, f"the step dissipated {dissipation:.4g} J, {share:.2g} of "
                                                   "its work")
-            return
-        if step.mode == EVENT:               # event control follows reloading too: no switch back
             return
         factor = min(0.5 ** ((step.advance_iterations - o.optimal_iterations) / 4), 2.0) if o.adapt else 1.0
         if abs(increment) > o.max_step:     # no larger load steps than load control would take
