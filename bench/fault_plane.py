@@ -34,22 +34,21 @@ this view), its ±3 h band, and the 60° Mohr–Coulomb line through the same ce
 from __future__ import annotations
 
 import argparse
-import csv
 import datetime
 import json
 import math
 import os
 import platform
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from case_runs import history, run_budgeted  # noqa: E402
 
 from rockfrac_fx.epm.fault import BAND_CELLS, fit_plane  # noqa: E402  (numpy only)
 
@@ -72,32 +71,12 @@ KEY_DIGITS = 9                         # centroids are matched between crack fil
 
 def run(mesh_size: float, control: str, out: Path, budget: float) -> dict:
     """One case run on 2 ranks; its exit code (None: stopped at the budget) and wall time."""
-    cmd = ["mpirun", "-n", str(RANKS), sys.executable, str(ROOT / "cases" / CASE),
-           "--mesh-size", str(mesh_size), "--control", control, "--out", str(out)]
-    start = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        code = proc.wait(timeout=budget)
-    except subprocess.TimeoutExpired:
-        # the whole MPI job: the ranks are not in the launcher's process group (they would go on
-        # running, orphaned); every process of this run names its unique output directory
-        subprocess.run(["pkill", "-KILL", "-f", str(out)], check=False)
-        proc.wait()
-        code = None
-    return {"exit": code, "wall_s": time.perf_counter() - start}
+    code, wall = run_budgeted(CASE, ["--mesh-size", str(mesh_size), "--control", control], out, budget, RANKS)
+    return {"exit": code, "wall_s": wall}
 
 
 # ---------------------------------------------------------------------------------------------------------
 # analysis of an output directory (needs pyvista, and DOLFINx for the mesh statistics: run through bin/fx)
-
-
-def history(out: Path) -> list[dict]:
-    path = out / "history.csv"
-    if not path.exists():
-        return []
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    return [r for r in rows if r.get("wall_s")]      # a row cut short by a kill has no wall_s
 
 
 def crack_files(out: Path) -> list[tuple[int, Path]]:

@@ -16,17 +16,12 @@ and iterations are exact.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
+from case_runs import ROOT, history, run_budgeted
 
 SCENES = {
     "bar": ("weak_layer_bar.py", []),
@@ -37,29 +32,9 @@ SCENES = {
 CONTROLS = ("displacement", "dissipation")
 
 
-def history(out: Path) -> list[dict]:
-    path = out / "history.csv"
-    if not path.exists():
-        return []
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    return [r for r in rows if r.get("note") is not None and r.get("wall_s")]
-
-
 def run(script: str, args: list[str], out: Path, budget: float) -> dict:
     """One case run on 2 ranks: what it reached within `budget` seconds."""
-    cmd = ["mpirun", "-n", "2", sys.executable, str(ROOT / "cases" / script), *args, "--out", str(out)]
-    start = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        code = proc.wait(timeout=budget)
-    except subprocess.TimeoutExpired:
-        # the whole MPI job: the ranks are not in the launcher's process group (they would go on
-        # running, orphaned); every process of this run names its unique output directory
-        subprocess.run(["pkill", "-KILL", "-f", str(out)], check=False)
-        proc.wait()
-        code = None
-    wall = time.perf_counter() - start
+    code, wall = run_budgeted(script, args, out, budget)
     rows = history(out)
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
     def f(name: str) -> list[float]:
