@@ -56,7 +56,8 @@ def case_parser(doc: str, out: str, steps: int, rule: str | None = "bazant-oh-21
     return p
 
 
-def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation") -> None:
+def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation", end_force: float = 0.01
+                       ) -> None:
     """`--control` and `--end-force` of a displacement-driven case (read by cli.stepper_options)."""
     checked(p, "--control", default=control, check=lambda v: check_choice("control", v, CONTROLS),
             help="how the steps follow the load path: displacement (each step adds 1/steps of the "
@@ -65,7 +66,7 @@ def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation")
                  "prescribed energy and the imposed displacement is an unknown: the snap-back branch "
                  "is traced; for the damage law, event control: each step scales the load to the next "
                  "cell's onset)")
-    checked(p, "--end-force", type=float, default=0.01,
+    checked(p, "--end-force", type=float, default=end_force,
             check=lambda v: check_finite_range("end-force", v, low=0.0, high=1.0, high_open=True),
             help="end the run (exit 0, summary.json end = separated) once the reaction has fallen below "
                  "this fraction of its peak, in [0, 1); 0: run to the full imposed displacement")

@@ -1,7 +1,7 @@
 """Tiny scene for tests/test_checkpoint.py: damage law with a Weibull tensile strength and EPM growth on
 a 3×3×5-node box pulled along z in 10 steps, run through `Run` with the shared CLI options.
 
-    python3 tests/checkpoint_scene.py --out DIR [--checkpoint-every K] [--restart DIR]
+    python3 tests/checkpoint_scene.py --out DIR [--checkpoint-every K] [--restart DIR] [--control C]
 
 The final state (every stateful part of the run) is written with rockfrac_fx.checkpoint to DIR/final
 (keyed by original node and cell indices, so runs on different rank counts compare directly). With
@@ -18,6 +18,7 @@ from mpi4py import MPI
 
 from meshes.box import box_mesh
 from rockfrac_fx import checkpoint
+from rockfrac_fx.case import add_path_arguments
 from rockfrac_fx.cli import Parser, add_common_arguments, solver_options, stepper_options
 from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.epm.method import ElementPartition
@@ -34,6 +35,7 @@ SEED, SHAPE = 3, 4.0
 def main(argv: list[str]) -> int:
     p = Parser()
     add_common_arguments(p, out="results/checkpoint_scene", rule=None, steps=10)
+    add_path_arguments(p, control="displacement", end_force=0.0)   # dissipation: event control
     args = p.parse_args(argv)
     P = DamageParameters()
     domain = box_mesh(MPI.COMM_WORLD, (1.0, 1.0, 2.0), (3, 3, 5))
@@ -43,7 +45,7 @@ def main(argv: list[str]) -> int:
     total = 2 * 2.5 * P.sigma_t / P.E
     scene = Scene(domain, law, fixed, [Displacement(Face("zmax"), 2, total)],
                   solver_options=solver_options(args), epm=epm, name="checkpoint_scene")
-    run = Run(scene, args.out, stepper_options(args), fields=[scene.u, law.D],
+    run = Run(scene, args.out, stepper_options(args, path=True), fields=[scene.u, law.D],
               observables={"force": lambda: scene.reactions()[0], "cut_cells": epm.cells.count},
               parameters=vars(args) | {"seed": SEED, "weibull_shape": SHAPE}, load_scale=total,
               checkpoint_every=args.checkpoint_every, restart=args.restart)

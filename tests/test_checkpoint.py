@@ -60,12 +60,20 @@ def assert_same(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
 
 @pytest.mark.serial
 @pytest.mark.parametrize("ranks", [1, 2])
-def test_killed_and_restarted_run_equals_uninterrupted_run(tmp_path, ranks):
+@pytest.mark.parametrize("control", ["displacement", "dissipation"])
+def test_killed_and_restarted_run_equals_uninterrupted_run(tmp_path, ranks, control):
+    """Under displacement control (10 steps to the full load) and under event control (the damage law's
+    dissipation control: a step per onset, then load steps to the full load; as many steps as the
+    uninterrupted run takes)."""
     full, killed = tmp_path / "full", tmp_path / "killed"
-    done = launch(ranks, full)
+    path = ["--control", control]
+    done = launch(ranks, full, *path)
     assert done.returncode == 0, done.stderr
+    steps = len(history(full))
+    if control == "dissipation":
+        assert {r["control"] for r in history(full)} >= {"event"} and steps > KILL_AFTER
 
-    crash = launch(ranks, killed, "--checkpoint-every", str(EVERY), kill_after=KILL_AFTER)
+    crash = launch(ranks, killed, "--checkpoint-every", str(EVERY), *path, kill_after=KILL_AFTER)
     if ranks == 1:
         assert crash.returncode == -signal.SIGKILL, crash.stderr
     else:
@@ -80,7 +88,7 @@ def test_killed_and_restarted_run_equals_uninterrupted_run(tmp_path, ranks):
     files = sorted(p.name for p in (killed / "checkpoint").iterdir())
     assert files == [f"state-{EVERY:06d}.npz", "state.json"]
 
-    resumed = launch(ranks, killed, "--checkpoint-every", str(EVERY), "--restart", str(killed))
+    resumed = launch(ranks, killed, "--checkpoint-every", str(EVERY), *path, "--restart", str(killed))
     assert resumed.returncode == 0, resumed.stderr
     assert "restart: step 3" in resumed.stdout
 
@@ -89,7 +97,7 @@ def test_killed_and_restarted_run_equals_uninterrupted_run(tmp_path, ranks):
     assert_same(reference, restarted)
     # history.csv: one header, every step once, the same values as the uninterrupted run
     a, b = history(full), history(killed)
-    assert [r["step"] for r in b] == [str(s) for s in range(1, STEPS + 1)]
+    assert [r["step"] for r in b] == [str(s) for s in range(1, steps + 1)]
     real = ("force", "dissipation_step", "dissipation_total")   # solver round-off
     for ra, rb in zip(a, b, strict=True):
         assert ra.keys() == rb.keys()
@@ -98,7 +106,8 @@ def test_killed_and_restarted_run_equals_uninterrupted_run(tmp_path, ranks):
         exact = set(ra) - set(real) - {"wall_s"}
         assert {k: ra[k] for k in exact} == {k: rb[k] for k in exact}
     summary = json.loads((killed / "summary.json").read_text())
-    assert summary["completed"] and summary["steps"] == STEPS
+    assert summary["completed"] and summary["steps"] == steps
+    assert steps == STEPS or control == "dissipation"
 
 
 @pytest.mark.serial
