@@ -69,6 +69,8 @@ bench: env
 	$(FX) python3 bench/hydraulic_controls.py
 	$(FX) python3 bench/path_following.py
 	$(FX) python3 bench/mesh_objectivity.py
+	$(FX) python3 bench/fault_plane.py
+	$(FX) python3 bench/cylinder_meshes.py
 	$(FX) python3 bench/linear_solvers.py
 	$(FX) python3 bench/summary.py
 
