@@ -446,8 +446,8 @@ class LoadStepper:
         broken = 0
         committed = p.u.x.array.copy()
         for attempt in range(o.max_forced_breaks):
+            p.u.x.array[:] = committed        # the cells are chosen in the last converged state
             n = p.hooks.force()
-            p.u.x.array[:] = committed
             if n == 0:
                 break
             broken += n

@@ -439,11 +439,10 @@ class BondHistory:
         intact = (kmax[: self.n_owned] < broken[: self.n_owned]).all(axis=1)
         candidates = np.flatnonzero((worst >= self.peak) & intact)
         count = max(1, self.law.max_new_broken or 1)
-        order = candidates[np.argsort(-worst[candidates], kind="stable")][:count]
-        keys = compat.original_cell_index(self.law.domain)[order]
-        offers = self.comm.allgather(list(zip(-worst[order], keys, strict=True)))
-        chosen = sorted(o for rank_offers in offers for o in rank_offers)[:count]
-        mine = order[np.isin(keys, [key for _, key in chosen])]
+        keys = compat.original_cell_index(self.law.domain)[candidates]
+        offers = self.comm.allgather(list(zip(worst[candidates].tolist(), keys.tolist(), strict=True)))
+        chosen = {key for _, key in _rank_with_ties([o for rank in offers for o in rank])[:count]}
+        mine = candidates[np.isin(keys, list(chosen))]
         # the bonds of the chosen cells past the peak
         kmax[mine] = np.where(trial[mine] >= self.peak, broken[mine], kmax[mine])
         self.law.kappa_max.x.scatter_forward()
@@ -471,3 +470,19 @@ class BondHistory:
         self.law.kappa_max.x.array[:] = state.cells["kappa_max"].reshape(-1)
         self.law.kappa_max.x.scatter_forward()
         self.update_integrity()
+
+
+TIE = 1e-12   # worst stretches this close (relative) are equal: round-off differs between partitions
+
+
+def _rank_with_ties(offers: list[tuple[float, int]]) -> list[tuple[float, int]]:
+    """(worst κ, original cell index) pairs, most critical first; values within TIE (relative) of the
+    first of their run count as tied and go by original cell index, so that the order is the same on
+    any number of ranks (the κ of one cell differs between partitions by round-off)."""
+    ranked, rest = [], sorted(offers, key=lambda o: -o[0])
+    while rest:
+        top = rest[0][0]
+        run = [o for o in rest if o[0] >= top - TIE * abs(top)]
+        ranked += sorted(run, key=lambda o: o[1])
+        rest = rest[len(run):]
+    return ranked
