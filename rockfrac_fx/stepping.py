@@ -383,7 +383,7 @@ class LoadStepper:
         out.notes.append(f"event load settled to {abs(scale - 1.0):.2g} in {o.event_iterations} solves")
         return out
 
-    def _settle(self, mode: str, pair) -> _Outcome:
+    def _settle(self, mode: str, pair, last_resort: bool = False) -> _Outcome:
         """Phase 2: commit, then cut and re-solve under the same control until nothing changes.
 
         Under dissipation control a change (a cut, a damage jump) releases at once the energy the
@@ -393,7 +393,9 @@ class LoadStepper:
         (`PathControl.implicit` False) changes its history only between solves: its re-solves keep the
         load (the release at fixed displacement underestimates what an event at that load releases,
         and prescribing it would lower the load at every event) and fall back to the prescribed release
-        only where the fixed load has no equilibrium."""
+        only where the fixed load has no equilibrium. `last_resort` (the settle of a load step that phase
+        3 forced through): a fixed-load re-solve that diverges is retried, from the state before it, with
+        the secant iterations of the jump, as the jump itself was."""
         p, o = self.problem, self.options
         out = _Outcome(True)
         by_dissipation = mode in (DISSIPATION, EVENT)
@@ -414,6 +416,12 @@ class LoadStepper:
             if staggered or not by_dissipation:
                 before = p.u.x.array.copy()
                 solved = self._solve(p.solver)
+                if not solved.ok and last_resort and o.jump_iterations > 0:
+                    p.u.x.array[:] = before
+                    retry = self._solve(p.solver, o.jump_iterations, secant=True)
+                    retry.iterations += solved.iterations
+                    retry.linear += solved.linear
+                    solved = retry
             if by_dissipation and (solved is None or not solved.ok):
                 if solved is not None:              # back to the state before the fixed-load re-solve
                     p.u.x.array[:] = before
@@ -548,20 +556,22 @@ class LoadStepper:
     def _recover_or_fail(self, size: float, why: str, saved, cutbacks: int, start) -> _Step | str:
         """Load control at its minimum step failed: the recovery of phase 3, or the failure message."""
         recovered = self._recover(self.fraction + size, saved)
-        if recovered is not None:
-            rec, _ = recovered
-            pair = self.problem.work() if start is not None else None
-            if pair is not None:
-                rec.dissipation = dissipated(start, pair)
-            out = rec.then(self._settle(LOAD, pair))
-            if out.ok:
-                out.notes = [f"unstable: {why} at the minimum step; " + "; ".join(rec.notes)] + out.notes[1:]
-                self.log(f"step {self.step + 1}: {out.notes[0]}")
-                return _Step(out, cutbacks, True, LOAD, rec.iterations)
-            rollback(self.problem.stateful, saved)
-        return (f"step {self.step + 1}: no convergence at load fraction {self.fraction + size:.6g} with the "
-                f"minimum step {size:.3g}: {why}; breaking the critical cells and the jump ahead did not "
-                "converge either")
+        head = (f"step {self.step + 1}: no convergence at load fraction {self.fraction + size:.6g} with the "
+                f"minimum step {size:.3g}: {why}; ")
+        if recovered is None:
+            return head + "breaking the critical cells and the jump ahead did not converge either"
+        rec, reached = recovered
+        pair = self.problem.work() if start is not None else None
+        if pair is not None:
+            rec.dissipation = dissipated(start, pair)
+        out = rec.then(self._settle(LOAD, pair, last_resort=True))
+        if out.ok:
+            out.notes = [f"unstable: {why} at the minimum step; " + "; ".join(rec.notes)] + out.notes[1:]
+            self.log(f"step {self.step + 1}: {out.notes[0]}")
+            return _Step(out, cutbacks, True, LOAD, rec.iterations)
+        rollback(self.problem.stateful, saved)
+        done = "; ".join(rec.notes)
+        return head + f"the recovery reached load fraction {reached:.6g} ({done}), but {out.why}"
 
     def _switch(self, mode: str, at_min: bool, why: str) -> bool:
         """Dissipation control: change the mode after a failed attempt (at most once each way a step)."""
