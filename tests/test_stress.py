@@ -141,3 +141,40 @@ def test_demo_on_three_ranks_follows_the_one_rank_path(tmp_path):
     (RESULTS / "demo_ranks.json").write_text(json.dumps(figures, indent=1))
     assert figures[3]["peak_force"] == pytest.approx(figures[1]["peak_force"], rel=1e-6)
     assert figures[3]["dissipation"] == pytest.approx(figures[1]["dissipation"], rel=1e-2)
+
+
+CYLINDER = ROOT / "cases" / "heterogeneous_cylinder.py"
+
+
+def test_cylinder_rupture_under_both_controls(tmp_path):
+    """The 2.5k-tet cylinder (`--mesh-size 0.15`, serial) through its rupture to separation:
+
+    - displacement control: the rupture step has no equilibrium near the last one; the recovery's
+      secant jump and the secant re-solves of the cells it cuts (the settle of a forced step) carry it
+      through — exit 0, the rupture flagged `unstable`, the reaction at the end below 1 % of its peak;
+    - event control: no forced step, and no step cuts more than 1 % of the cells (each step starts one
+      event — a group of onsets within 1 % of the same load — and settles the cells it pushes past D_c);
+    - the two peaks agree to 1 %: both are the same specimen before any localisation, and load
+      control overshoots an onset by at most one load step (1/300 of the total, 0.33 %) times the
+      stiffness loss of the cells in it."""
+    peaks, figures = {}, {}
+    for control in ("displacement", "dissipation"):
+        out = tmp_path / control
+        wall = run(CYLINDER, 1, out, "--mesh-size", "0.15", "--control", control, timeout=1800)
+        summary = json.loads((out / "summary.json").read_text())
+        rows = history(out)
+        force = np.abs([float(r["force"]) for r in rows])
+        cut = np.diff([0] + [int(r["cut_cells"]) for r in rows])
+        assert summary["end"] == "separated" and force[-1] < 0.01 * force.max()
+        cells = 2530
+        if control == "displacement":
+            assert summary["unstable_steps"], "the rupture went through without a forced step"
+        else:
+            assert not summary["unstable_steps"] and cut.max() <= 0.01 * cells, cut.max()
+            assert {r["control"] for r in rows} == {"load", "event"}
+        peaks[control] = force.max()
+        figures[control] = {"wall_s": wall, "steps": len(rows), "peak_force": float(force.max()),
+                            "max_cut_in_a_step": int(cut.max())}
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "cylinder_controls.json").write_text(json.dumps(figures, indent=1))
+    assert peaks["dissipation"] == pytest.approx(peaks["displacement"], rel=0.01)
