@@ -213,7 +213,7 @@ class StepRecord:
     post_step_passes: int
     changes: int                 # cells changed by the post-step routine
     unstable: bool               # load control at the minimum step broke or jumped its way through
-    control: str = LOAD          # "load" or "dissipation": how the step was controlled
+    control: str = LOAD          # "load", "dissipation" or "event": how the step was controlled
     dissipation_step: float = math.nan   # energy dissipated in the step [J] (nan: no work pair)
     dissipation_total: float = math.nan  # ... since the start
     wall_s: float = 0.0          # the step's wall time [s]
