@@ -360,12 +360,15 @@ class DamageHistory:
             scales[self.cut_mask()] = np.inf
         return scales
 
+    def _smallest(self, scales: np.ndarray) -> float:
+        """The global minimum of `scales` over the owned cells (collective)."""
+        local = scales[: self.n_owned]
+        return float(self.comm.allreduce(float(local.min()) if local.size else np.inf, op=MPI.MIN))
+
     def scale(self) -> float:
         """The smallest factor by which the current strain field, scaled, starts the damage of an
         undamaged, uncut owned cell (inf: none can start). Collective."""
-        eigs, D_old = np.linalg.eigvalsh(self._cell_strains()), self.damage()
-        local = self._onset_scales(eigs, D_old)[: self.n_owned]
-        return float(self.comm.allreduce(float(local.min()) if local.size else np.inf, op=MPI.MIN))
+        return self._smallest(self._onset_scales(np.linalg.eigvalsh(self._cell_strains()), self.damage()))
 
     def arm(self) -> None:
         """The current state is an event (its scale is 1): the next commit starts the onsets within
@@ -387,8 +390,7 @@ class DamageHistory:
             return D_new
         self._armed = False
         scales = self._onset_scales(eigs, D_old)
-        local = scales[: self.n_owned]
-        smallest = self.comm.allreduce(float(local.min()) if local.size else np.inf, op=MPI.MIN)
+        smallest = self._smallest(scales)
         if not np.isfinite(smallest):
             return D_new
         event = scales <= max(smallest, 1.0) * (1.0 + self.law.event_group)
