@@ -193,11 +193,12 @@ def test_mesh_too_coarse_names_the_culprit(nodes, spacing, message, shared_tmp):
 
 @pytest.mark.serial
 def test_volume_control_restarts_on_another_rank_count(history, injected, module_tmp):
-    """The 1-rank volume-controlled run's checkpoint (step 7) resumed on 2 ranks (a subprocess under
+    """The 1-rank volume-controlled run's last checkpoint resumed on 2 ranks (a subprocess under
     mpirun; the checkpoint is keyed by original node and cell indices, docs/design.md §9): the steps
     after it are the uninterrupted 1-rank run's — the same steps, Newton iterations and cut cells, and
-    the pressures and opening volumes to 1e-8 (another partition sums in another order: round-off of
-    1e-16 amplified by the softening tangent's conditioning; Newton stops at rtol 1e-9)."""
+    the pressures and opening volumes to 1e-12 (another partition sums in another order: round-off,
+    measured 4e-16; over many steps it could grow with the softening's conditioning, which is why the
+    same-rank restart test, not this one, holds a long path)."""
     root = Path(__file__).resolve().parents[1]
     first = Path(module_tmp) / "hydraulic_fractures_volume"
     out = Path(module_tmp) / "hydraulic_fractures_volume_2ranks"
@@ -205,7 +206,8 @@ def test_volume_control_restarts_on_another_rank_count(history, injected, module
            *volume_args(history), "--restart", str(first), "--out", str(out)]
     done = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
-    again = np.genfromtxt(out / "history.csv", delimiter=",", names=True, dtype=None, encoding=None)
+    again = np.atleast_1d(np.genfromtxt(out / "history.csv", delimiter=",", names=True, dtype=None,
+                                        encoding=None))
     saved = checkpoint.read_state(first / "checkpoint")
     assert saved["ranks"] == 1
     after = injected[injected["step"] > saved["step"]]
@@ -213,4 +215,4 @@ def test_volume_control_restarts_on_another_rank_count(history, injected, module
     for column in ("step", "newton_iterations", "cutbacks", "cut_cells"):
         np.testing.assert_array_equal(again[column], after[column], err_msg=column)
     for column in ("pressure", "volume_lower", "volume_middle"):
-        np.testing.assert_allclose(again[column], after[column], rtol=1e-8, err_msg=column)
+        np.testing.assert_allclose(again[column], after[column], rtol=1e-12, err_msg=column)
