@@ -96,7 +96,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
                  "σ_t = σ_c/10 with the same multiplier")
     add_weibull_arguments(p, stiffness=5.0, strength=4.0)
     add_contact_arguments(p, residual_bulk=RESIDUAL_BULK)
-    add_path_arguments(p)
+    add_path_arguments(p, events=True)
     checked(p, "--platens", default="rollers", check=lambda v: check_choice("platens", v, PLATENS),
             help="end conditions: rollers (frictionless platens, pinned base vertices) or clamped")
     checked(p, "--tension-onset", default="stress",

@@ -97,7 +97,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
             check=lambda v: check_choice("tension-onset", v, TENSION_ONSETS),
             help="tensile failure by the principal strain (paper eq. 11) or by the principal stress")
     add_weibull_arguments(p, stiffness=None, strength=None)
-    add_path_arguments(p)
+    add_path_arguments(p, events=True)
 
 
 def parser() -> argparse.ArgumentParser:

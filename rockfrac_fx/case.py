@@ -56,9 +56,10 @@ def case_parser(doc: str, out: str, steps: int, rule: str | None = "bazant-oh-21
     return p
 
 
-def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation", end_force: float = 0.01
-                       ) -> None:
-    """`--control` and `--end-force` of a displacement-driven case (read by cli.stepper_options)."""
+def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation", end_force: float = 0.01,
+                       events: bool = False) -> None:
+    """`--control` and `--end-force` of a displacement-driven case (read by cli.stepper_options); with
+    `events` (a damage case) also `--event-group` (read by `damage_law`)."""
     checked(p, "--control", default=control, check=lambda v: check_choice("control", v, CONTROLS),
             help="how the steps follow the load path: displacement (each step adds 1/steps of the "
                  "imposed displacement; past a snap-back it can only cut back, break cells explicitly or "
@@ -70,6 +71,12 @@ def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation",
             check=lambda v: check_finite_range("end-force", v, low=0.0, high=1.0, high_open=True),
             help="end the run (exit 0, summary.json end = separated) once the reaction has fallen below "
                  "this fraction of its peak, in [0, 1); 0: run to the full imposed displacement")
+    if events:
+        checked(p, "--event-group", type=float, default=Damage.EVENT_GROUP,
+                check=lambda v: check_finite_range("event-group", v, low=0.0, high=1.0),
+                help="event control: the cells whose onsets lie within this relative load of the next "
+                     "one start with it, in [0, 1]; larger: fewer steps, onsets less exact "
+                     "(docs/design.md §8)")
 
 
 def add_contact_arguments(p: argparse.ArgumentParser, residual_bulk: float = ContactParameters.residual_bulk
@@ -132,8 +139,9 @@ def vmib_law(args: argparse.Namespace, params: VMIBParameters | None = None) -> 
 
 def damage_law(domain, args: argparse.Namespace, **uniform) -> Damage:
     """The damage law of a case: `uniform` parameters over the defaults, the Weibull fields of
-    `add_weibull_arguments` (`damage_parameters`) and --max-new-broken."""
-    return Damage(damage_parameters(domain, args, **uniform), max_new_damaged=args.max_new_broken)
+    `add_weibull_arguments` (`damage_parameters`), --max-new-broken and --event-group."""
+    return Damage(damage_parameters(domain, args, **uniform), max_new_damaged=args.max_new_broken,
+                  event_group=args.event_group)
 
 
 def contact(args: argparse.Namespace) -> ContactParameters:

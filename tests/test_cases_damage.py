@@ -302,6 +302,7 @@ def _polygon_area(p: np.ndarray) -> float:
     (cylinder, ["--weibull-strength", "0"], ["weibull-strength = 0.0", "[1, 10000]"]),
     (cylinder, ["--weibull-E", "nan"], ["weibull-E = nan"]),
     (cylinder, ["--mesh-size", "0.001"], ["mesh-size = 0.001", "[0.02, 0.5]"]),
+    (cylinder, ["--event-group", "2"], ["event-group = 2", "[0, 1]"]),
     (cylinder, ["--increment", "-1e-3"], ["increment = -0.001", "(0, 1]"]),
     (cylinder, ["--platens", "glued"], ["platens = 'glued'", "rollers, clamped"]),
     (cylinder, ["--seed-E", "-1"], ["seed-E = -1"]),

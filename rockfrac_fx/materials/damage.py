@@ -239,9 +239,10 @@ class Damage:
     """
 
     name = "damage"
+    EVENT_GROUP = 1e-2
 
     def __init__(self, params: DamageParameters | None = None, max_new_damaged: int | None = None,
-                 change_tol: float = 1e-6, event_group: float = 1e-2):
+                 change_tol: float = 1e-6, event_group: float = EVENT_GROUP):
         self.params = params or DamageParameters()
         self.params.check()
         if max_new_damaged is not None:
