@@ -2,7 +2,7 @@
 
     bin/fx python3 bench/fault_plane.py     # 2 runs on 2 ranks: docs/fault_plane.{md,png}, bench/results/
     bin/fx python3 bench/fault_plane.py --report bench/results/fault_plane.json       # md and png only
-    bin/fx python3 bench/fault_plane.py --analyse /tmp/fp_test --out-dir /tmp/fp_report   # existing runs
+    bin/fx python3 bench/fault_plane.py --analyse RUN_DIR --out-dir REPORT_DIR     # existing runs
 
 `cases/heterogeneous_cylinder.py` (uniaxial compression of a Weibull-heterogeneous cylinder H = 2 m,
 r = 0.5 m, axis z) runs twice on 2 ranks, `--control displacement` and `--control dissipation`, with
