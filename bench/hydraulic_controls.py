@@ -12,12 +12,11 @@ shared 2-core machines are noisy).
 """
 
 import argparse
-import csv
 import json
 import tempfile
 from pathlib import Path
 
-from case_runs import ROOT, run_case
+from case_runs import ROOT, history, run_case
 
 MESHES = [(8, 12, 8), (10, 16, 10), (12, 18, 12)]
 SCENE = ["--radius", "0.3", "--spacing", "0.3"]
@@ -25,16 +24,18 @@ PRESSURE = ["--control", "pressure", "--steps", "40", "--pressure-step", "2.5e5"
 VOLUME = ["--control", "volume", "--steps", "40", "--volume-step", "2e-6"]           # to 8e-5 m³
 
 
-def history(out: Path) -> list[dict]:
-    with open(out / "history.csv", newline="") as f:
-        return [{k: float(v) if k not in ("note", "unstable") else v for k, v in row.items()}
-                for row in csv.DictReader(f)]
+TEXT = ("note", "unstable", "control")   # history.csv's columns that are not numbers
+
+
+def numbers(out: Path) -> list[dict]:
+    """history.csv's rows with the numeric columns as floats."""
+    return [{k: v if k in TEXT else float(v) for k, v in row.items()} for row in history(out)]
 
 
 def measure(nodes: tuple[int, int, int], control: list[str], out: Path) -> dict:
     summary, wall = run_case("hydraulic_fractures.py", [*SCENE, "--nodes", *map(str, nodes), *control], out,
                              exit_codes=(0, 3))
-    rows = history(out)
+    rows = numbers(out)
     initial = rows[0]["cut_cells"] if rows else 0
     grown = [r for r in rows if r["cut_cells"] > initial]
     before = [r for r in rows if r["cut_cells"] <= initial]

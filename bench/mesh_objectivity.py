@@ -20,7 +20,6 @@ their spread (max/min − 1) over the meshes; the figure plots them against the 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import subprocess
 import sys
@@ -29,19 +28,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+from case_runs import ROOT, history
 
-ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 BAR_LAYERS = (10, 20, 40)
 BAR_ENERGY = 400.0                  # J/m²: every bar mesh accepts it (docs/design.md §3)
 DEMO_NODES = ((5, 5, 9), (6, 6, 11), (7, 7, 13))
 DEMO_ENERGY = 100.0                 # J/m²: three times what the paper's law dissipates at the default mesh
-
-
-def history(out: Path) -> list[dict]:
-    with open(out / "history.csv", newline="") as f:
-        return list(csv.DictReader(f))
 
 
 def run(script: str, args: list[str], out: Path) -> tuple[list[dict], dict, float]:

@@ -34,18 +34,22 @@ LAG_ONCE = 100             # SNES lag: the tangent of a solve's first iteration 
 REPEATS = 3
 
 
-def tangent(load: float):
-    """The assembled VMIB tangent of case 1 at `load` of its full displacement (converged), and a
-    right-hand side."""
+def loaded_case1(load: float):
+    """Case 1 (paper mesh, one rank, MUMPS) converged at `load` of its full displacement."""
     import two_horizontal_cracks as case1
 
-    args = case1.parser().parse_args(["--linear-solver", "lu"])
-    scene = case1.build(args, MPI.COMM_SELF)
+    scene = case1.build(case1.parser().parse_args(["--linear-solver", "lu"]), MPI.COMM_SELF)
     scene.set_load(load)
     result = scene.solver.solve()
     if not result.converged:
         raise RuntimeError(f"case 1 at load {load}: {result.reason_name}")
-    newton = scene.newton
+    return scene
+
+
+def tangent(load: float):
+    """The assembled VMIB tangent of case 1 at `load` of its full displacement, and a right-hand
+    side."""
+    newton = loaded_case1(load).newton
     newton.assemble_tangent(newton.A)
     b = newton.A.createVecLeft()
     b.setRandom()
@@ -81,13 +85,9 @@ def newton_steps(load: float, lag: int) -> list[dict]:
     """Two load steps of 0.01 of the full load from `load` (converged), with the tangent and its
     factorisation recomputed every `lag` Newton iterations (SNES lag; 1: full Newton, LAG_ONCE: once
     per solve, a modified Newton): iterations, convergence and wall time per step."""
-    import two_horizontal_cracks as case1
     from petsc4py import PETSc
 
-    scene = case1.build(case1.parser().parse_args(["--linear-solver", "lu"]), MPI.COMM_SELF)
-    scene.set_load(load)
-    if not scene.solver.solve().converged:
-        raise RuntimeError(f"case 1 at load {load}")
+    scene = loaded_case1(load)
     snes = scene.newton.snes
     opts, prefix = PETSc.Options(), snes.getOptionsPrefix()
     opts.setValue(prefix + "snes_lag_jacobian", lag)

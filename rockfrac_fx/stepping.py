@@ -345,8 +345,9 @@ class LoadStepper:
         else:
             p.set_load(self.fraction + size)
             out = self._solve(p.solver)
-            if out.ok and self._events() is not None and p.events.scale() < 1.0 - o.event_tolerance:
-                event = self._advance_event()    # an onset inside the step: go back to it
+            scale = p.events.scale() if out.ok and self._events() is not None else math.inf
+            if scale < 1.0 - o.event_tolerance:
+                event = self._advance_event(scale)   # an onset inside the step: go back to it
                 if event is not None:
                     kind, out = EVENT, out.then(event)
         if out.ok:
@@ -357,17 +358,18 @@ class LoadStepper:
         """The problem's events where event control is on (dissipation control of a law with events)."""
         return self.problem.events if self.options.control == "dissipation" else None
 
-    def _advance_event(self) -> _Outcome | None:
+    def _advance_event(self, scale: float | None = None) -> _Outcome | None:
         """Event control (sequentially linear analysis: Rots & Invernizzi 2004): between events a
         staggered law is a secant solid, positively homogeneous of degree 1 in the load, so scaling the
         load by the next event's scale s reaches that event exactly; contact changes on the way make it
         iterate, λ ← λ s, until s = 1 to `event_tolerance`. The load may fall (s < 1: cells past their
-        onset after the last event's release) or rise. None: no event before the full load."""
+        onset after the last event's release) or rise. `scale`: the next event's, if known at the
+        current state. None: no event before the full load."""
         p, o = self.problem, self.options
         out = _Outcome(True)
         lam = p.load_fraction()
         for _ in range(o.event_iterations):
-            scale = p.events.scale()
+            scale = p.events.scale() if scale is None else scale
             if abs(scale - 1.0) <= o.event_tolerance:
                 p.events.arm()
                 return out
@@ -378,6 +380,7 @@ class LoadStepper:
             out = out.then(self._solve(p.solver))
             if not out.ok:
                 return out
+            scale = None                         # the state moved: ask again
         scale = p.events.scale()
         p.events.arm()                           # the state reached: its cells past their onset start
         out.notes.append(f"event load settled to {abs(scale - 1.0):.2g} in {o.event_iterations} solves")

@@ -479,10 +479,11 @@ def _rank_with_ties(offers: list[tuple[float, int]]) -> list[tuple[float, int]]:
     """(worst κ, original cell index) pairs, most critical first; values within TIE (relative) of the
     first of their run count as tied and go by original cell index, so that the order is the same on
     any number of ranks (the κ of one cell differs between partitions by round-off)."""
-    ranked, rest = [], sorted(offers, key=lambda o: -o[0])
-    while rest:
-        top = rest[0][0]
-        run = [o for o in rest if o[0] >= top - TIE * abs(top)]
-        ranked += sorted(run, key=lambda o: o[1])
-        rest = rest[len(run):]
+    ranked, rest, start = [], sorted(offers, key=lambda o: -o[0]), 0
+    while start < len(rest):
+        top, end = rest[start][0], start + 1
+        while end < len(rest) and rest[end][0] >= top - TIE * abs(top):
+            end += 1
+        ranked += sorted(rest[start:end], key=lambda o: o[1])
+        start = end
     return ranked
