@@ -63,6 +63,7 @@ RANKS = 2
 UNIFORM_SAMPLES = 200_000
 EMPTY = b'<Piece NumberOfPoints="0"'   # an empty crack_NNNN.vtp
 KEY_DIGITS = 9                         # centroids are matched between crack files rounded to 1e-9 m
+CHECKPOINT_EVERY = 100                 # steps: a stopped run can be resumed with --restart
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -70,8 +71,10 @@ KEY_DIGITS = 9                         # centroids are matched between crack fil
 
 
 def run(mesh_size: float, control: str, out: Path, budget: float) -> dict:
-    """One case run on 2 ranks; its exit code (None: stopped at the budget) and wall time."""
-    code, wall = run_budgeted(CASE, ["--mesh-size", str(mesh_size), "--control", control], out, budget, RANKS)
+    """One case run on 2 ranks, checkpointed every CHECKPOINT_EVERY steps; its exit code (None: stopped
+    at the budget) and wall time."""
+    code, wall = run_budgeted(CASE, ["--mesh-size", str(mesh_size), "--control", control,
+                                     "--checkpoint-every", str(CHECKPOINT_EVERY)], out, budget, RANKS)
     return {"exit": code, "wall_s": wall}
 
 
@@ -467,6 +470,11 @@ def main(argv=None) -> int:
             out = base / control
             launched[control] = run(args.mesh_size, control, out, args.budget)
             print(control, launched[control], flush=True)
+            if launched[control]["exit"] == 2:          # refused its input: nothing to report
+                print(f"{control}: the case refused its options (exit 2); run it by hand to see why, e.g. "
+                      f"bin/fx mpirun -n {RANKS} python3 cases/{CASE} --mesh-size {args.mesh_size:g} "
+                      f"--out {out}", file=sys.stderr)
+                return 2
         for control in controls:
             results["runs"][control] = analyse(base / control, args.mesh_size, launched[control])
             print_run(control, results["runs"][control])

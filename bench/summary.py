@@ -8,7 +8,9 @@ Measured here, each beside its baseline in the same run, on paper case 1's mesh 
 - `step_vs_linear_ratio`: a converged pre-peak VMIB load step (the second, from the first's state)
   over one linear-elastic solve (Newton on the same mesh, supports and linear solver: one assembly of
   the tangent, the residuals, one solve), one rank;
-- `speedup_2_ranks`: that VMIB step on 1 rank over the same on 2 ranks.
+- `speedup_2_ranks`: that VMIB step on 1 rank over the same on 2 ranks;
+- `pc_lag_step_ratio`: that VMIB step with the default `--pc-lag` over the same step with the
+  preconditioner set up at every Newton iteration (`--pc-lag 1`), 1 rank.
 
 Read from the other benchmarks' results: `jacobian_ns_per_cell_direction` (bench/vmib_assembly.py,
 the default rule, the default assembly). `paper_case_wall_s` and `hydraulic_paper_wall_s` hold what is
@@ -31,9 +33,9 @@ RESULTS = ROOT / "bench" / "results"
 PAPER_STEPS = 120          # case 1: 120 steps of 0.025 ε_t L (the case's defaults)
 
 
-def measure_step() -> dict:
+def measure_step(pc_lag: int | None) -> dict:
     """One pre-peak VMIB load step and one linear-elastic solve on case 1's paper mesh (run on the ranks
-    of COMM_WORLD; rank 0 prints the JSON)."""
+    of COMM_WORLD; rank 0 prints the JSON); `pc_lag`: the `--pc-lag` (None: the case's default)."""
     from mpi4py import MPI
 
     from cases import two_horizontal_cracks as case
@@ -42,7 +44,8 @@ def measure_step() -> dict:
     from rockfrac_fx.scene import Scene
 
     comm = MPI.COMM_WORLD
-    args = case.parser().parse_args(["--out", str(ROOT / "results" / "bench_summary")])
+    lag = [] if pc_lag is None else ["--pc-lag", str(pc_lag)]
+    args = case.parser().parse_args(["--out", str(ROOT / "results" / "bench_summary"), *lag])
     scene = case.build(args, comm)
     first = 1.0 / args.steps
     scene.set_load(first)
@@ -66,13 +69,15 @@ def measure_step() -> dict:
     linear = elastic.solver.solve()
     linear_s = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
     return {"ranks": comm.size, "dofs": scene.space.dofmap.index_map.size_global * 3,
-            "step_s": step, "newton_iterations": result.iterations, "linear_solve_s": linear_s,
+            "step_s": step, "newton_iterations": result.iterations,
+            "krylov_iterations": result.linear_iterations, "pc_lag": args.pc_lag, "linear_solve_s": linear_s,
             "linear_newton_iterations": linear.iterations, "linear_solver": scene.newton.linear}
 
 
-def run_measure(ranks: int) -> dict:
+def run_measure(ranks: int, pc_lag: int | None = None) -> dict:
     launcher = [] if ranks == 1 else ["mpirun", "-n", str(ranks)]
-    done = subprocess.run([*launcher, sys.executable, __file__, "--measure-step"], cwd=ROOT,
+    lag = [] if pc_lag is None else ["--pc-lag", str(pc_lag)]
+    done = subprocess.run([*launcher, sys.executable, __file__, "--measure-step", *lag], cwd=ROOT,
                           capture_output=True, text=True, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -80,14 +85,15 @@ def run_measure(ranks: int) -> dict:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     p.add_argument("--measure-step", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--pc-lag", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.measure_step:
-        figures = measure_step()
+        figures = measure_step(args.pc_lag)
         from mpi4py import MPI
         if MPI.COMM_WORLD.rank == 0:
             print(json.dumps(figures), flush=True)
         return
-    one, two = run_measure(1), run_measure(2)
+    one, every, two = run_measure(1), run_measure(1, pc_lag=1), run_measure(2)
     assembly = json.loads((RESULTS / "vmib_assembly.json").read_text())
     default = next(r for r in assembly["rules"] if r["name"] == assembly["load_step"]["rule"])
     per = default["speed"]["ns_per_cell_direction"]
@@ -96,11 +102,13 @@ def main() -> None:
         "jacobian_ns_per_cell_direction": per["expression"],
         "jacobian_ns_per_cell_direction_form": per["form"],
         "speedup_2_ranks": one["step_s"] / two["step_s"],
+        "pc_lag_step_ratio": one["step_s"] / every["step_s"],
         "paper_case_wall_s": {"two_horizontal_cracks": {
             "wall_s": two["step_s"] * PAPER_STEPS, "extrapolated": True,
             "basis": f"lower bound: the pre-peak step on 2 ranks × the paper's {PAPER_STEPS} steps"}},
         "hydraulic_paper_wall_s": None,
-        "measured": {"1_rank": one, "2_ranks": two, "jacobian_rule": default["name"]},
+        "measured": {"1_rank": one, "1_rank_pc_lag_1": every, "2_ranks": two,
+                     "jacobian_rule": default["name"]},
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     RESULTS.mkdir(parents=True, exist_ok=True)

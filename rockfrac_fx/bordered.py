@@ -377,6 +377,7 @@ class BorderedNewton:
                 reason = _REASON.DIVERGED_MAX_IT
                 break
             a = self._assemble_tangent(secant)
+            self.ksp.getPC().setReusePreconditioner(iterations % n.preconditioner_lag() != 0)
             self.ksp.setOperators(A, A)
             d = self.load.rate(a, self.q)
             self.r.scale(-1.0)

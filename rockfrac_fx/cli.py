@@ -20,7 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from rockfrac_fx.solver import AUTO_DOFS, LINE_SEARCHES, LINEAR_SOLVERS, SolverOptions
+from rockfrac_fx.solver import AUTO_DOFS, LINE_SEARCHES, LINEAR_SOLVERS, MAX_PC_LAG, SolverOptions
 from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.stepping import StepperOptions
 from rockfrac_fx.validate import (
@@ -138,6 +138,12 @@ def add_common_arguments(p: Parser, out: str, rule: str | None = "bazant-oh-21",
                         "residual norm; cp: critical point of the residual along the step, can leave a "
                         "stalled backtracking at softening states; l2: minimises the residual norm along the "
                         "step; basic: full steps)")
+    checked(p, "--pc-lag", type=int, default=1,
+            check=lambda v: check_int_range("pc-lag", v, 1, MAX_PC_LAG),
+            help=f"Krylov solvers (gmres, cg): set the GAMG preconditioner up every k-th Newton iteration of "
+                 f"a solve and reuse it in between, in [1, {MAX_PC_LAG}] (1: every iteration; the tangent "
+                 "is still solved to the Krylov tolerance, so only the Krylov iterations change; MUMPS "
+                 "always refactorises)")
     checked(p, "--rtol", type=float, default=1e-9,
             check=lambda v: check_finite_range("rtol", v, low=1e-14, high=1e-2),
             help="Newton relative residual tolerance, in [1e-14, 1e-2]")
@@ -159,7 +165,7 @@ def solver_options(args: argparse.Namespace) -> SolverOptions:
     """The SolverOptions of the common options (they validate the values; an error names the option)."""
     try:
         return SolverOptions(linear_solver=args.linear_solver, rtol=args.rtol, max_iterations=args.max_newton,
-                             line_search=args.line_search)
+                             line_search=args.line_search, preconditioner_lag=args.pc_lag)
     except ParameterError as error:
         message = str(error)
         for field, option in (("linear_solver", "linear-solver"), ("line_search", "line-search")):

@@ -35,11 +35,12 @@ from petsc4py import PETSc
 
 from rockfrac_fx import compat
 from rockfrac_fx.state import State
-from rockfrac_fx.validate import check_choice
+from rockfrac_fx.validate import check_choice, check_int_range
 
 LINEAR_SOLVERS = ("auto", "lu", "cg", "gmres")
 AUTO_DOFS = 20_000     # "auto": MUMPS below this many unknowns, GMRES + GAMG above
 LINE_SEARCHES = ("bt", "cp", "l2", "basic")
+MAX_PC_LAG = 1000      # a lag this long sets the preconditioner up once per solve
 _prefix_counter = itertools.count()
 
 
@@ -57,10 +58,17 @@ class SolverOptions:
     max_iterations: int = 30
     ksp_rtol: float = 1e-10
     line_search: str = "bt"     # PETSc SNES line search: bt, basic, l2, cp
+    # Krylov solvers: set the GAMG preconditioner up at iterations 0, k, 2k, ... of a solve and reuse it
+    # in between (1: every iteration). The Krylov solve is still of the current tangent to ksp_rtol, so
+    # the Newton iterates do not change beyond that tolerance; only the Krylov iterations may grow.
+    # MUMPS refactorises every iteration whatever this is: a kept factor is modified Newton, which
+    # does not converge once the softening starts (docs/mumps_options.md).
+    preconditioner_lag: int = 1
 
     def __post_init__(self):
         check_choice("linear_solver", self.linear_solver, LINEAR_SOLVERS)
         check_choice("line_search", self.line_search, LINE_SEARCHES)
+        check_int_range("preconditioner_lag", self.preconditioner_lag, 1, MAX_PC_LAG)
 
 
 @dataclass(frozen=True)
@@ -208,6 +216,7 @@ class NewtonSolver:
             "snes_max_it": o.max_iterations,
             "snes_error_if_not_converged": False,
             "ksp_error_if_not_converged": False,
+            "snes_lag_preconditioner": self.preconditioner_lag(linear),
         }
         if linear == "lu":
             if self.comm.size > 1:   # reproducible: one sequential factorisation of the whole matrix per rank
@@ -226,6 +235,11 @@ class NewtonSolver:
         opts = PETSc.Options()
         for key, value in settings.items():
             opts.setValue(self.prefix + key, value)
+
+    def preconditioner_lag(self, linear: str | None = None) -> int:
+        """Newton iterations a preconditioner serves in a solve with `linear` (default: the current
+        linear solver): `SolverOptions.preconditioner_lag` for Krylov, 1 for MUMPS."""
+        return 1 if (linear or self.linear) == "lu" else self.options.preconditioner_lag
 
     def _create_snes(self) -> PETSc.SNES:
         snes = PETSc.SNES().create(self.comm)

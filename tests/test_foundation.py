@@ -7,6 +7,7 @@ from dolfinx import fem, mesh
 from mpi4py import MPI
 
 from rockfrac_fx import compat
+from rockfrac_fx.bordered import BorderedNewton
 from rockfrac_fx.loading import Displacement, Face, Fixed
 from rockfrac_fx.materials.elastic import Elastic, lame, strain, stress
 from rockfrac_fx.scene import Scene
@@ -169,6 +170,73 @@ def test_auto_linear_solver_picks_by_size_and_falls_back_to_lu(comm, monkeypatch
     small.set_load(1.0)
     assert small.solver.solve().converged
     assert large.reactions()[0] == pytest.approx(small.reactions()[0], rel=1e-10)
+
+
+class FullLoad:
+    """The bordered constraint g = μ − 1 (`rockfrac_fx.bordered.Constraint`): the full load."""
+
+    def __init__(self, load):
+        self.load = load
+
+    def value(self) -> float:
+        return self.load.get() - 1.0
+
+    def gradient(self, g_u) -> float:
+        g_u.set(0.0)
+        return 1.0
+
+    def scale(self) -> float:
+        return 1.0
+
+    def determines(self, derivative: float, g_mu: float) -> bool:
+        return True
+
+
+def test_preconditioner_lag_sets_gamg_up_once_per_solve_and_keeps_the_answer(comm):
+    """SolverOptions.preconditioner_lag (--pc-lag) reaches the SNES of a Krylov solver and only there
+    (MUMPS would turn into modified Newton). With a lag longer than the solve, GAMG's Galerkin coarse
+    operators (PETSc's MatPtAPNumeric event, one per coarse level and set-up) are computed at the
+    first of the strongly nonlinear solve's Newton iterations only: a k-th of the count at lag 1. The
+    Krylov solves still meet ksp_rtol = 1e-10 of the current tangent, so the answer is the direct
+    solve's to the Newton tolerance (rtol 1e-9 → 1e-7)."""
+    from petsc4py import PETSc
+
+    PETSc.Log.begin()
+    galerkin = PETSc.Log.Event("MatPtAPNumeric")
+    counts, reactions = {}, {}
+    for lag in (1, 1000):
+        scene = tension_scene(comm, stiffening_law(beta=1000.0),
+                              SolverOptions(linear_solver="gmres", preconditioner_lag=lag))
+        assert PETSc.Options().getInt(scene.newton.prefix + "snes_lag_preconditioner") == lag
+        scene.set_load(1.0)
+        before = galerkin.getPerfInfo()["count"]
+        result = scene.solver.solve()
+        assert result.converged and result.iterations >= 3
+        counts[lag] = (galerkin.getPerfInfo()["count"] - before, result.iterations)
+        reactions[lag] = scene.reactions()[0]
+    (lagged, _), (every, iterations) = counts[1000], counts[1]
+    assert lagged > 0 and every == iterations * lagged
+    assert reactions[1000] == pytest.approx(reactions[1], rel=1e-7)
+    # the bordered Newton (dissipation and volume control) follows the same schedule: with the
+    # constraint g = λ − 1 it is Newton at the full load, two Krylov solves per iteration
+    for lag in (1, 1000):
+        scene = tension_scene(comm, stiffening_law(beta=1000.0),
+                              SolverOptions(linear_solver="gmres", preconditioner_lag=lag))
+        bordered = BorderedNewton(scene.newton, scene.path.load, FullLoad(scene.path.load))
+        before = galerkin.getPerfInfo()["count"]
+        result = bordered.solve()
+        assert result.converged and result.iterations >= 3
+        counts[lag] = (galerkin.getPerfInfo()["count"] - before, result.iterations)
+        assert scene.load_fraction() == pytest.approx(1.0, rel=1e-12)
+        assert scene.reactions()[0] == pytest.approx(reactions[1], rel=1e-7)
+    (lagged, _), (every, iterations) = counts[1000], counts[1]
+    assert lagged > 0 and every == iterations * lagged
+    direct = tension_scene(comm, stiffening_law(beta=1000.0),
+                           SolverOptions(linear_solver="lu", preconditioner_lag=1000))
+    assert PETSc.Options().getInt(direct.newton.prefix + "snes_lag_preconditioner") == 1
+    direct.set_load(1.0)
+    assert direct.solver.solve().converged
+    assert reactions[1000] == pytest.approx(direct.reactions()[0], rel=1e-7)
 
 
 @pytest.mark.parallel

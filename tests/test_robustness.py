@@ -127,6 +127,7 @@ BAD_INPUTS = {
     "demo-rule-odd-product": (DEMO, ["--rule", "product-3x5"],
                               ["rule='product-3x5'", "n_phi must be an even"]),
     "demo-max-newton-zero": (DEMO, ["--max-newton", "0"], ["max-newton = 0", "[1, 1000]"]),
+    "demo-pc-lag-zero": (DEMO, ["--pc-lag", "0"], ["pc-lag = 0", "[1, 1000]"]),
     "demo-steps-not-int": (DEMO, ["--steps", "abc"], ["argument --steps", "'abc'"]),
     "demo-max-new-broken-negative": (DEMO, ["--max-new-broken", "-1"], ["max-new-broken = -1", "[0, inf)"]),
     "demo-checkpoint-every-beyond-steps": (DEMO, ["--steps", "5", "--checkpoint-every", "6"],
