@@ -2,11 +2,13 @@
 
     bin/fx python3 bench/mesh_objectivity.py           # writes docs/mesh_objectivity.{md,png}, bench/results/
     bin/fx python3 bench/mesh_objectivity.py --report bench/results/mesh_objectivity.json   # md, png only
+    bin/fx python3 bench/mesh_objectivity.py --scenes bar   # run the bar again, keep the demo's results
 
 Two scenes, each on three meshes whose cells halve, run to separation under dissipation control on 2
 ranks, with the paper's law and with a fracture energy G_f:
 
-- the bar with a weak layer (cases/weak_layer_bar.py, 10, 20 and 40 layers; the layer is one cell):
+- the bar with a weak layer (cases/weak_layer_bar.py, 10, 20 and 40 layers and 1, 2 and 4 cells across
+  the section: every cell a cube of side h, so that h halves in every direction; the layer is one cell):
   the energy per unit section the whole bar dissipated, less the closed-form share of the elastic rest
   (its pre-peak dissipation, the same with and without G_f: the rest never passes its peak), is the
   layer's energy per unit crack area;
@@ -32,6 +34,7 @@ from case_runs import ROOT, history
 
 sys.path.insert(0, str(ROOT))
 
+SCENES = ("bar", "demo")
 BAR_LAYERS = (10, 20, 40)
 BAR_ENERGY = 400.0                  # J/m²: every bar mesh accepts it (docs/design.md §3)
 DEMO_NODES = ((5, 5, 9), (6, 6, 11), (7, 7, 13))
@@ -50,21 +53,30 @@ def main() -> None:
     p.add_argument("--docs", default=str(ROOT / "docs"))
     p.add_argument("--results", default=str(ROOT / "bench" / "results"))
     p.add_argument("--report", default=None, help="re-render the markdown and figure from this JSON, no runs")
+    p.add_argument("--scenes", default=",".join(SCENES),
+                   help="the scenes to run (comma-separated, of bar, demo); the others' rows are kept from "
+                        "the results JSON")
     args = p.parse_args()
+    scenes = args.scenes.split(",")
+    if not set(scenes) <= set(SCENES):
+        p.error(f"--scenes {args.scenes!r}: each one of {', '.join(SCENES)}")
+    saved = Path(args.results) / "mesh_objectivity.json"
     if args.report is not None:
         results = json.loads(Path(args.report).read_text())
     else:
-        results = {"bar": [], "demo": []}
+        kept = json.loads(saved.read_text()) if set(scenes) != set(SCENES) else {}
+        results = {scene: [] if scene in scenes else kept[scene] for scene in SCENES}
         (ROOT / "results").mkdir(exist_ok=True)
         with tempfile.TemporaryDirectory(dir=ROOT / "results") as tmp:
-            for layers in BAR_LAYERS:
+            for layers in BAR_LAYERS if "bar" in scenes else ():
                 for energy in (None, BAR_ENERGY):
                     extra = [] if energy is None else ["--fracture-energy", str(energy)]
                     out = Path(tmp) / f"bar-{layers}-{energy}"
-                    rows, summary, wall = run("weak_layer_bar.py", ["--layers", str(layers), *extra], out)
+                    mesh = ["--layers", str(layers), "--section-cells", str(section_cells(layers))]
+                    rows, summary, wall = run("weak_layer_bar.py", [*mesh, *extra], out)
                     results["bar"].append(measure_bar(layers, energy, rows, summary, wall))
                     print(results["bar"][-1], flush=True)
-            for nodes in DEMO_NODES:
+            for nodes in DEMO_NODES if "demo" in scenes else ():
                 for energy in (None, DEMO_ENERGY):
                     extra = [] if energy is None else ["--fracture-energy", str(energy)]
                     out = Path(tmp) / f"demo-{'x'.join(map(str, nodes))}-{energy}"
@@ -73,8 +85,13 @@ def main() -> None:
                     results["demo"].append(measure_demo(nodes, energy, rows, summary, wall))
                     print(results["demo"][-1], flush=True)
         Path(args.results).mkdir(parents=True, exist_ok=True)
-        (Path(args.results) / "mesh_objectivity.json").write_text(json.dumps(results, indent=1))
+        saved.write_text(json.dumps(results, indent=1))
     render(results, Path(args.docs))
+
+
+def section_cells(layers: int) -> int:
+    """Cells across the bar's 0.1 m section that make a cell of height 1 m / layers a cube."""
+    return max(1, round(layers * 0.1))
 
 
 def measure_bar(layers: int, energy: float | None, rows: list[dict], summary: dict, wall: float) -> dict:
@@ -84,7 +101,8 @@ def measure_bar(layers: int, energy: float | None, rows: list[dict], summary: di
     area = bar.SIDE**2
     rest = ref.rest_dissipation / area
     total = float(rows[-1]["dissipation_total"]) / area if rows else float("nan")
-    return {"layers": layers, "h": bar.L / layers, "fracture_energy": energy, "end": summary.get("end", ""),
+    return {"layers": layers, "section_cells": section_cells(layers), "h": bar.L / layers,
+            "fracture_energy": energy, "end": summary.get("end", ""),
             "steps": len(rows), "wall_s": wall, "peak_force": max(abs(float(r["force"])) for r in rows),
             "dissipation_per_area": total, "rest_per_area": rest, "layer_per_area": total - rest}
 
@@ -135,11 +153,12 @@ def render(results: dict, docs: Path) -> None:
     fig.savefig(docs / "mesh_objectivity.png", dpi=110)
     plt.close(fig)
     lines += ["## Bar with a weak layer", "",
-              "| layers | h [m] | G_f [J/m²] | steps | end | peak force [kN] | energy / section [J/m²] | "
-              "rest (closed form) | layer per crack area [J/m²] |",
-              "|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
+              "| layers | cells across | h [m] | G_f [J/m²] | steps | end | peak force [kN] | "
+              "energy / section [J/m²] | rest (closed form) | layer per crack area [J/m²] |",
+              "|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
     for r in results["bar"]:
-        lines.append(f"| {r['layers']} | {r['h']:.4g} | {r['fracture_energy'] or 'off'} | {r['steps']} | "
+        lines.append(f"| {r['layers']} | {r.get('section_cells', 1)} | {r['h']:.4g} | "
+                     f"{r['fracture_energy'] or 'off'} | {r['steps']} | "
                      f"{r['end']} | {1e-3 * r['peak_force']:.4g} | {r['dissipation_per_area']:.4g} | "
                      f"{r['rest_per_area']:.4g} | {r['layer_per_area']:.4g} |")
     for energy in (None, BAR_ENERGY):

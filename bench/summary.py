@@ -9,8 +9,9 @@ Measured here, each beside its baseline in the same run, on paper case 1's mesh 
   over one linear-elastic solve (Newton on the same mesh, supports and linear solver: one assembly of
   the tangent, the residuals, one solve), one rank;
 - `speedup_2_ranks`: that VMIB step on 1 rank over the same on 2 ranks;
-- `pc_lag_step_ratio`: that VMIB step with the default `--pc-lag` over the same step with the
-  preconditioner set up at every Newton iteration (`--pc-lag 1`), 1 rank.
+- `pc_lag_step_ratio`: that VMIB step with the preconditioner set up once per solve (`--pc-lag 1000`)
+  over the same step with it set up at every Newton iteration (`--pc-lag 1`), 1 rank (one of the two
+  is the default run above, the other a run of its own).
 
 Read from the other benchmarks' results: `jacobian_ns_per_cell_direction` (bench/vmib_assembly.py,
 the default rule, the default assembly). `paper_case_wall_s` and `hydraulic_paper_wall_s` hold what is
@@ -31,6 +32,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
 PAPER_STEPS = 120          # case 1: 120 steps of 0.025 ε_t L (the case's defaults)
+ONCE_PER_SOLVE = 1000      # a --pc-lag longer than any solve
 
 
 def measure_step(pc_lag: int | None) -> dict:
@@ -93,7 +95,10 @@ def main() -> None:
         if MPI.COMM_WORLD.rank == 0:
             print(json.dumps(figures), flush=True)
         return
-    one, every, two = run_measure(1), run_measure(1, pc_lag=1), run_measure(2)
+    one, two = run_measure(1), run_measure(2)
+    lags = {one["pc_lag"]: one}
+    for lag in {1, ONCE_PER_SOLVE} - set(lags):
+        lags[lag] = run_measure(1, pc_lag=lag)
     assembly = json.loads((RESULTS / "vmib_assembly.json").read_text())
     default = next(r for r in assembly["rules"] if r["name"] == assembly["load_step"]["rule"])
     per = default["speed"]["ns_per_cell_direction"]
@@ -102,12 +107,12 @@ def main() -> None:
         "jacobian_ns_per_cell_direction": per["expression"],
         "jacobian_ns_per_cell_direction_form": per["form"],
         "speedup_2_ranks": one["step_s"] / two["step_s"],
-        "pc_lag_step_ratio": one["step_s"] / every["step_s"],
+        "pc_lag_step_ratio": lags[ONCE_PER_SOLVE]["step_s"] / lags[1]["step_s"],
         "paper_case_wall_s": {"two_horizontal_cracks": {
             "wall_s": two["step_s"] * PAPER_STEPS, "extrapolated": True,
             "basis": f"lower bound: the pre-peak step on 2 ranks × the paper's {PAPER_STEPS} steps"}},
         "hydraulic_paper_wall_s": None,
-        "measured": {"1_rank": one, "1_rank_pc_lag_1": every, "2_ranks": two,
+        "measured": {"1_rank": one, "2_ranks": two, "1_rank_pc_lag": {str(k): v for k, v in lags.items()},
                      "jacobian_rule": default["name"]},
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
