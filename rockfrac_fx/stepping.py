@@ -46,6 +46,8 @@ from rockfrac_fx.state import State, Stateful, rollback, snapshot
 from rockfrac_fx.validate import check_choice, check_finite_range, check_int_range
 
 CONTROLS = ("displacement", "dissipation")
+COLLAPSED = 1e-6    # a re-solve under the dissipation constraint that takes λ below this × its start
+#                     has found the unloaded state, not the path
 LOAD, DISSIPATION, EVENT = "load", "dissipation", "event"   # how a step is controlled (history's `control`)
 
 
@@ -429,12 +431,19 @@ class LoadStepper:
                 if solved is not None:              # back to the state before the fixed-load re-solve
                     p.u.x.array[:] = before
                     p.set_load(pair[1])
+                lam = p.load_fraction()
                 p.path.begin(max(stored - p.path.energy(), 0.0), pair)
                 retry = self._solve(p.path.solver)
                 if solved is not None:
                     retry.iterations += solved.iterations
                     retry.linear += solved.linear
                 solved = retry
+                if solved.ok and not p.load_fraction() > COLLAPSED * lam:
+                    # a release small against the stored energy leaves the constraint satisfied by
+                    # every state on the secant through the start, the unloaded one included
+                    solved.ok = False
+                    solved.why = (f"the load fell from {lam:.4g} to {p.load_fraction():.4g} (the unloaded "
+                                  "state: no equilibrium at this load)")
             out.iterations += solved.iterations
             out.linear += solved.linear
             out.result = solved.result
