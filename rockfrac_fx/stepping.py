@@ -398,9 +398,10 @@ class LoadStepper:
         (`PathControl.implicit` False) changes its history only between solves: its re-solves keep the
         load (the release at fixed displacement underestimates what an event at that load releases,
         and prescribing it would lower the load at every event) and fall back to the prescribed release
-        only where the fixed load has no equilibrium. `last_resort` (the settle of a load step that phase
-        3 forced through): a fixed-load re-solve that diverges is retried, from the state before it, with
-        the secant iterations of the jump, as the jump itself was."""
+        only where the fixed load has no equilibrium. A fixed-load re-solve that diverges is retried,
+        from the state before it, with the secant iterations of the jump (full steps: where a line search
+        stalls on the kinks of penalty contact they go through) for a staggered law and under
+        `last_resort` (the settle of a load step that phase 3 forced through, as the jump itself was)."""
         p, o = self.problem, self.options
         out = _Outcome(True)
         by_dissipation = mode in (DISSIPATION, EVENT)
@@ -421,7 +422,7 @@ class LoadStepper:
             if staggered or not by_dissipation:
                 before = p.u.x.array.copy()
                 solved = self._solve(p.solver)
-                if not solved.ok and last_resort and o.jump_iterations > 0:
+                if not solved.ok and (last_resort or staggered) and o.jump_iterations > 0:
                     p.u.x.array[:] = before
                     retry = self._solve(p.solver, o.jump_iterations, secant=True)
                     retry.iterations += solved.iterations

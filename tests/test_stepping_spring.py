@@ -1,4 +1,4 @@
-"""The load stepper on a one-spring problem (no mesh): a rule that needs a state no scene makes on demand.
+"""The load stepper on a one-spring problem (no mesh): rules that need a state no scene makes on demand.
 
 The spring is a staggered secant solid driven by its displacement u = λ: reaction k u, stored energy
 ½ k u², and one event, the onset at λ* = 1/4, which halves k when committed. Its fixed-load re-solve
@@ -7,6 +7,7 @@ falls back to the dissipation constraint, whose solver here returns what a relea
 stored energy admits: the unloaded state λ = 0 (every state on the secant through the start dissipates
 nothing). That state is no point of the path: it must fail the step, not end the run as `separated`
 (the reaction is 0 there), which is what the 7.9k-tet cylinder did before the rule (docs/design.md §8).
+Before that fallback, the re-solve is retried with full (secant) steps.
 """
 
 from dataclasses import dataclass, field
@@ -36,6 +37,7 @@ class Spring:
     fired: bool = False
     changed: int = 0
     fixed_fails: bool = False
+    secant_converges: bool = False     # whether full-step (secant) iterations solve what Newton does not
     key: str = "spring"
     u: SimpleNamespace = field(default_factory=lambda: SimpleNamespace(x=SimpleNamespace(array=np.zeros(1))))
 
@@ -60,7 +62,7 @@ class Spring:
         return 0.5 * self.k * self.load_fraction() ** 2
 
     def _fixed(self, max_iterations=None, secant=False) -> SolveResult:
-        return result(not self.fixed_fails)         # u = λ: the solution, unless made to fail
+        return result(not self.fixed_fails or (secant and self.secant_converges))   # u = λ: the solution
 
     def _unload(self, max_iterations=None, secant=False) -> SolveResult:
         self.set_load(0.0)                      # the trivial solution of a degenerate constraint
@@ -73,6 +75,8 @@ class Spring:
     def commit(self) -> None:
         if self.armed:
             self.k, self.armed, self.fired, self.changed = 0.5 * self.k, False, True, 1
+        else:
+            self.fixed_fails = False           # only the re-solve right after the change fails
 
     def post_step(self) -> int:
         n, self.changed = self.changed, 0
@@ -115,3 +119,17 @@ def test_a_settle_that_unloads_to_zero_fails_the_step_instead_of_separating():
     assert report.end != "separated"
     # the event is reached (λ = λ* exactly), its re-solve fails and the stepper says why
     assert any(abs(r.fraction - ONSET) < 1e-12 for r in report.records)
+
+
+def test_a_fixed_load_re_solve_of_a_staggered_law_is_retried_with_full_steps():
+    """Where the line-searched Newton of the re-solve after an event fails but full (secant) steps
+    converge, the event settles at its own load and the run goes on to the full load: one event step at
+    λ* exactly, the spring halved."""
+    spring = Spring(secant_converges=True)
+    options = StepperOptions(control="dissipation", end_force_fraction=0.01, initial_step=0.1, max_step=0.1,
+                             min_step=0.1 / 64)
+    report = LoadStepper(spring, options).run()
+    assert report.completed and report.end == "load", report.failure
+    events = [r for r in report.records if r.control == "event"]
+    assert len(events) == 1 and abs(events[0].fraction - ONSET) < 1e-12
+    assert spring.k == 0.5 and not any(r.unstable for r in report.records)
