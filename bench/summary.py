@@ -2,8 +2,9 @@
 
     bin/fx python3 bench/summary.py          # measures case 1's step on 1 and 2 ranks (a few minutes)
 
-Measured here, each beside its baseline in the same run, on paper case 1's mesh (12 × 24 × 34 nodes,
-41,745 tets) with the case's default options (`--linear-solver auto`, the default VMIB assembly):
+Measured here, each beside its baseline in the same run (medians of REPEATS processes), on paper case 1's
+mesh (12 × 24 × 34 nodes, 41,745 tets) with the case's default options (`--linear-solver auto`, the
+default VMIB assembly):
 
 - `step_vs_linear_ratio`: a converged pre-peak VMIB load step (the second, from the first's state)
   over one linear-elastic solve (Newton on the same mesh, supports and linear solver: one assembly of
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import subprocess
 import sys
 import time
@@ -33,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
 PAPER_STEPS = 120          # case 1: 120 steps of 0.025 ε_t L (the case's defaults)
 ONCE_PER_SOLVE = 1000      # a --pc-lag longer than any solve
+REPEATS = 3                # processes per measured configuration (medians)
 
 
 def measure_step(pc_lag: int | None) -> dict:
@@ -77,11 +80,18 @@ def measure_step(pc_lag: int | None) -> dict:
 
 
 def run_measure(ranks: int, pc_lag: int | None = None) -> dict:
+    """`measure_step` in REPEATS fresh processes: the median of each time (a single step on a shared
+    2-core machine varies by ±20 %), the counts of the first (they are the same in every repeat)."""
     launcher = [] if ranks == 1 else ["mpirun", "-n", str(ranks)]
     lag = [] if pc_lag is None else ["--pc-lag", str(pc_lag)]
-    done = subprocess.run([*launcher, sys.executable, __file__, "--measure-step", *lag], cwd=ROOT,
-                          capture_output=True, text=True, check=True)
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    runs = []
+    for _ in range(REPEATS):
+        done = subprocess.run([*launcher, sys.executable, __file__, "--measure-step", *lag], cwd=ROOT,
+                              capture_output=True, text=True, check=True)
+        runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
+    times = {key: statistics.median(r[key] for r in runs) for key in ("step_s", "linear_solve_s")}
+    return runs[0] | times | {"repeats": REPEATS, "step_s_all": [r["step_s"] for r in runs],
+                              "linear_solve_s_all": [r["linear_solve_s"] for r in runs]}
 
 
 def main() -> None:

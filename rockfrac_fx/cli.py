@@ -138,12 +138,12 @@ def add_common_arguments(p: Parser, out: str, rule: str | None = "bazant-oh-21",
                         "residual norm; cp: critical point of the residual along the step, can leave a "
                         "stalled backtracking at softening states; l2: minimises the residual norm along the "
                         "step; basic: full steps)")
-    checked(p, "--pc-lag", type=int, default=1,
+    checked(p, "--pc-lag", type=int, default=MAX_PC_LAG,
             check=lambda v: check_int_range("pc-lag", v, 1, MAX_PC_LAG),
             help=f"Krylov solvers (gmres, cg): set the GAMG preconditioner up every k-th Newton iteration of "
-                 f"a solve and reuse it in between, in [1, {MAX_PC_LAG}] (1: every iteration; the tangent "
-                 "is still solved to the Krylov tolerance, so only the Krylov iterations change; MUMPS "
-                 "always refactorises)")
+                 f"a solve and reuse it in between, in [1, {MAX_PC_LAG}] (1: every iteration; {MAX_PC_LAG}: "
+                 "once per solve; the tangent is still solved to the Krylov tolerance, so only the Krylov "
+                 "iterations change; MUMPS always refactorises; docs/pc_lag.md)")
     checked(p, "--rtol", type=float, default=1e-9,
             check=lambda v: check_finite_range("rtol", v, low=1e-14, high=1e-2),
             help="Newton relative residual tolerance, in [1e-14, 1e-2]")

@@ -59,11 +59,12 @@ class SolverOptions:
     ksp_rtol: float = 1e-10
     line_search: str = "bt"     # PETSc SNES line search: bt, basic, l2, cp
     # Krylov solvers: set the GAMG preconditioner up at iterations 0, k, 2k, ... of a solve and reuse it
-    # in between (1: every iteration). The Krylov solve is still of the current tangent to ksp_rtol, so
-    # the Newton iterates do not change beyond that tolerance; only the Krylov iterations may grow.
-    # MUMPS refactorises every iteration whatever this is: a kept factor is modified Newton, which
-    # does not converge once the softening starts (docs/mumps_options.md).
-    preconditioner_lag: int = 1
+    # in between (1: every iteration; the default MAX_PC_LAG: once per solve). The Krylov solve is
+    # still of the current tangent to ksp_rtol, so the Newton iterates do not change beyond that
+    # tolerance; only the Krylov iterations may grow (measured: they do not, docs/pc_lag.md). MUMPS
+    # refactorises every iteration whatever this is: a kept factor is modified Newton, which does not
+    # converge once the softening starts (docs/mumps_options.md).
+    preconditioner_lag: int = MAX_PC_LAG
 
     def __post_init__(self):
         check_choice("linear_solver", self.linear_solver, LINEAR_SOLVERS)
