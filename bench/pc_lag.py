@@ -90,8 +90,14 @@ def render(results: dict, docs: Path, out: Path) -> None:
               f"{c['wall_every_s']:.1f} s at lag 1 and {c['wall_lagged_s']:.1f} s at lag {runs[1]['lag']}, "
               f"a ratio of {c['ratio']:.3f}, with {c['krylov_every']} against {c['krylov_lagged']} Krylov "
               "iterations.", "",
+              "Where the paths part, the two runs' solutions differed at the Krylov tolerance and that was "
+              "enough to change a step's Newton iteration count or a cut decision (a cell at its threshold); "
+              "from there on the runs take different steps through the post-peak branch, so the ratio "
+              "compares equal numbers of post-peak steps, not identical ones. The Krylov iterations per "
+              "Newton iteration are the same at both lags: the preconditioner of a solve's first tangent "
+              "serves its later tangents as well as their own would.", "",
               "The pre-peak step on the paper's mesh: `pc_lag_step_ratio` in `bench/results/summary.json` "
-              "(docs/performance.md).", ""]
+              "(docs/performance.md). The default `--pc-lag` is once per solve (1000).", ""]
     (docs / "pc_lag.md").write_text("\n".join(lines))
 
 
