@@ -7,8 +7,9 @@
 Two scenes, each on three meshes whose cells halve, run to separation under dissipation control on 2
 ranks, with the paper's law and with a fracture energy G_f:
 
-- the bar with a weak layer (cases/weak_layer_bar.py, 10, 20 and 40 layers and 1, 2 and 4 cells across
-  the section: every cell a cube of side h, so that h halves in every direction; the layer is one cell):
+- the bar with a weak layer (cases/weak_layer_bar.py, 10, 20 and 40 layers; the layer is one cell, one
+  cell across the section: refining the section too lets the homogeneous layer localise, and which
+  cells it picks is then decided by round-off, so serial and 2-rank runs part, see docs/design.md §3):
   the energy per unit section the whole bar dissipated, less the closed-form share of the elastic rest
   (its pre-peak dissipation, the same with and without G_f: the rest never passes its peak), is the
   layer's energy per unit crack area;
@@ -72,8 +73,7 @@ def main() -> None:
                 for energy in (None, BAR_ENERGY):
                     extra = [] if energy is None else ["--fracture-energy", str(energy)]
                     out = Path(tmp) / f"bar-{layers}-{energy}"
-                    mesh = ["--layers", str(layers), "--section-cells", str(section_cells(layers))]
-                    rows, summary, wall = run("weak_layer_bar.py", [*mesh, *extra], out)
+                    rows, summary, wall = run("weak_layer_bar.py", ["--layers", str(layers), *extra], out)
                     results["bar"].append(measure_bar(layers, energy, rows, summary, wall))
                     print(results["bar"][-1], flush=True)
             for nodes in DEMO_NODES if "demo" in scenes else ():
@@ -89,11 +89,6 @@ def main() -> None:
     render(results, Path(args.docs))
 
 
-def section_cells(layers: int) -> int:
-    """Cells across the bar's 0.1 m section that make a cell of height 1 m / layers a cube."""
-    return max(1, round(layers * 0.1))
-
-
 def measure_bar(layers: int, energy: float | None, rows: list[dict], summary: dict, wall: float) -> dict:
     from cases import weak_layer_bar as bar
 
@@ -101,8 +96,7 @@ def measure_bar(layers: int, energy: float | None, rows: list[dict], summary: di
     area = bar.SIDE**2
     rest = ref.rest_dissipation / area
     total = float(rows[-1]["dissipation_total"]) / area if rows else float("nan")
-    return {"layers": layers, "section_cells": section_cells(layers), "h": bar.L / layers,
-            "fracture_energy": energy, "end": summary.get("end", ""),
+    return {"layers": layers, "h": bar.L / layers, "fracture_energy": energy, "end": summary.get("end", ""),
             "steps": len(rows), "wall_s": wall, "peak_force": max(abs(float(r["force"])) for r in rows),
             "dissipation_per_area": total, "rest_per_area": rest, "layer_per_area": total - rest}
 
@@ -153,12 +147,11 @@ def render(results: dict, docs: Path) -> None:
     fig.savefig(docs / "mesh_objectivity.png", dpi=110)
     plt.close(fig)
     lines += ["## Bar with a weak layer", "",
-              "| layers | cells across | h [m] | G_f [J/m²] | steps | end | peak force [kN] | "
-              "energy / section [J/m²] | rest (closed form) | layer per crack area [J/m²] |",
-              "|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
+              "| layers | h [m] | G_f [J/m²] | steps | end | peak force [kN] | energy / section [J/m²] | "
+              "rest (closed form) | layer per crack area [J/m²] |",
+              "|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
     for r in results["bar"]:
-        lines.append(f"| {r['layers']} | {r.get('section_cells', 1)} | {r['h']:.4g} | "
-                     f"{r['fracture_energy'] or 'off'} | {r['steps']} | "
+        lines.append(f"| {r['layers']} | {r['h']:.4g} | {r['fracture_energy'] or 'off'} | {r['steps']} | "
                      f"{r['end']} | {1e-3 * r['peak_force']:.4g} | {r['dissipation_per_area']:.4g} | "
                      f"{r['rest_per_area']:.4g} | {r['layer_per_area']:.4g} |")
     for energy in (None, BAR_ENERGY):

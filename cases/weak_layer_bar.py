@@ -1,9 +1,8 @@
 """Verification: a VMIB bar with a weak layer pulled in uniaxial strain, whose response snaps back.
 
-Scene: a bar of length L = 1 m along z and section A = 0.1 × 0.1 m, meshed by (k + 1) × (k + 1) ×
-(N + 1) nodes (5 tets per grid cell, k = `--section-cells` cells across the section, default 1), every
-lateral displacement held on the lateral faces (uniaxial strain: every layer deforms homogeneously,
-whatever k), the bottom held in z and the top pulled along z. The
+Scene: a bar of length L = 1 m along z and section A = 0.1 × 0.1 m, meshed by 2 × 2 × (N + 1) nodes
+(5 tets per grid cell, one cell across the section), every lateral displacement held (the lateral
+faces are the whole mesh: uniaxial strain), the bottom held in z and the top pulled along z. The
 middle cell layer, of height h = L/N, is weaker: its bond strain scales ε_t, ε_c are `--weak-factor`
 × the paper's (Table 1 rock otherwise). Past the layer's peak its bonds soften while the rest unloads
 along its secant, so the top displacement u = h ε_w + (L − h) ε_r(σ) falls as the layer opens: the
@@ -39,7 +38,6 @@ from rockfrac_fx.validate import check_finite_range, check_int_range, run_cli
 
 L, SIDE = 1.0, 0.1
 MAX_LAYERS = 200
-MAX_SECTION_CELLS = 50
 MAX_STRAIN = 50.0
 
 
@@ -48,10 +46,6 @@ def parser() -> argparse.ArgumentParser:
     checked(p, "--layers", type=int, default=10, check=lambda v: check_int_range("layers", v, 3, MAX_LAYERS),
             help=f"cell layers N along the bar (the weak one is the middle one, h = L/N), in "
                  f"[3, {MAX_LAYERS}]")
-    checked(p, "--section-cells", type=int, default=1,
-            check=lambda v: check_int_range("section-cells", v, 1, MAX_SECTION_CELLS),
-            help=f"grid cells across the section, in [1, {MAX_SECTION_CELLS}] (section-cells = layers/10 "
-                 "keeps the cells cubes: what a crack band refined by halving h needs)")
     checked(p, "--weak-factor", type=float, default=0.9,
             check=lambda v: check_finite_range("weak-factor", v, low=0.0, high=1.0, low_open=True,
                                                high_open=True),
@@ -80,8 +74,7 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
     law = VMIB(VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
                weak_zone=lambda x: (x[2] > k * h) & (x[2] < (k + 1) * h), weak_factor=args.weak_factor,
                fracture_energy=args.fracture_energy, assembly=args.vmib_assembly)
-    k_s = args.section_cells
-    domain = box_mesh(comm, (SIDE, SIDE, L), (k_s + 1, k_s + 1, n + 1))
+    domain = box_mesh(comm, (SIDE, SIDE, L), (2, 2, n + 1))
     lateral = [Fixed(Face(f"{axis}{end}"), (i,)) for i, axis in enumerate("xy") for end in ("min", "max")]
     total = args.max_strain * VMIBParameters().eps_t * L
     return Scene(domain, law, fixed=[*lateral, Fixed(Face("zmin"), (2,))],
