@@ -53,11 +53,10 @@ def measure_step() -> dict:
 
     comm = MPI.COMM_WORLD
     out = ["--out", str(ROOT / "results" / "bench_summary")]
-    scenes = {}
-    for lag in (1, ONCE_PER_SOLVE):
-        args = case.parser().parse_args([*out, "--pc-lag", str(lag)])
-        scenes[lag] = case.build(args, comm)
-    default = case.parser().parse_args(out).pc_lag
+    args = case.parser().parse_args(out)                  # the case's defaults
+    default = args.pc_lag
+    scenes = {lag: case.build(argparse.Namespace(**vars(args) | {"pc_lag": lag}), comm)
+              for lag in (1, ONCE_PER_SOLVE)}
     params = VMIBParameters()
     fixed, driven = case.supports(args, params)
     any_scene = scenes[default]

@@ -424,10 +424,7 @@ class LoadStepper:
                 solved = self._solve(p.solver)
                 if not solved.ok and (last_resort or staggered) and o.jump_iterations > 0:
                     p.u.x.array[:] = before
-                    retry = self._solve(p.solver, o.jump_iterations, secant=True)
-                    retry.iterations += solved.iterations
-                    retry.linear += solved.linear
-                    solved = retry
+                    solved = solved.then(self._solve(p.solver, o.jump_iterations, secant=True))
             if by_dissipation and (solved is None or not solved.ok):
                 if solved is not None:              # back to the state before the fixed-load re-solve
                     p.u.x.array[:] = before
@@ -435,10 +432,7 @@ class LoadStepper:
                 lam = p.load_fraction()
                 p.path.begin(max(stored - p.path.energy(), 0.0), pair)
                 retry = self._solve(p.path.solver)
-                if solved is not None:
-                    retry.iterations += solved.iterations
-                    retry.linear += solved.linear
-                solved = retry
+                solved = retry if solved is None else solved.then(retry)
                 if solved.ok and not p.load_fraction() > COLLAPSED * lam:
                     # a release small against the stored energy leaves the constraint satisfied by
                     # every state on the secant through the start, the unloaded one included
