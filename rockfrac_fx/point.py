@@ -130,7 +130,8 @@ def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool =
         return vmib.stress(eps, rule, **p, history=state, linear=linear, stretch=stretch)
 
     def update(eps, state, **p):
-        current = vmib.stretches(eps, rule, p["eps_t"], p["eps_c"], p["n"])
+        peak = None if stretch is None else vmib.peak_exponent(p["c"], p["n"])
+        current = vmib.stretches(eps, rule, p["eps_t"], p["eps_c"], p["n"], peak)
         return ufl.as_vector([ufl.max_value(current[i], state[i]) for i in range(rule.num_directions)])
 
     if not irreversible or linear:

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from mpi4py import MPI
+from scipy.integrate import quad
 
 from meshes.box import box_mesh
 from rockfrac_fx import compat
@@ -252,6 +253,59 @@ def test_crack_band_dissipates_the_fracture_energy_per_cell_size(size):
     pre = np.array(band["strain"]) < vmib.peak_stretch(PARAMS.c, PARAMS.n) * PARAMS.eps_t
     assert pre.sum() > 100
     np.testing.assert_allclose(np.array(band["stress"])[pre], np.array(paper["stress"])[pre], rtol=1e-12)
+
+
+def crack_band_energy_closed_form(rule, fracture_energy: float, size: float, direction: np.ndarray) -> float:
+    """The energy per unit volume the crack band dissipates to full separation along the proportional
+    path ε = s E (E = `direction`), computed bond by bond, independently of the law's UFL. With
+    A = (|ε_n|/ε_b)ⁿ, B = (|γ|²/ε_b²)ⁿ per unit s the exponent is A sⁿ + B s²ⁿ and ψ = a s²,
+    a = ½ (k ε_n² + r |γ|²); the bond peaks at s_pk, (s_pkⁿ = 2 q_pk / (A + √(A² + 4 q_pk B))). Before it
+    the bond follows the paper's f: ∫ f dψ by adaptive quadrature. Past it f is the normal bond's
+    stretched branch in η = s / s_pk, so its energy is β · 2 a s_pk² w_post / κ_pk²."""
+    k, r = vmib.bond_stiffness(PARAMS.E, PARAMS.nu)
+    c, n = PARAMS.c, PARAMS.n
+    q_pk, kappa_pk = vmib.peak_exponent(c, n), vmib.peak_stretch(c, n)
+    beta = float(vmib.crack_band_stretch(fracture_energy, size, PARAMS.E, PARAMS.nu, PARAMS.eps_t, c, n))
+    _, w_post = vmib.separation_integrals(c, n)
+    total = 0.0
+    for xi, w in zip(rule.directions, rule.weights, strict=True):
+        eps_n = xi @ direction @ xi
+        gamma = direction @ xi - eps_n * xi
+        eps_b = PARAMS.eps_t if eps_n >= 0 else PARAMS.eps_c
+        A, B = (abs(eps_n) / eps_b) ** n, (gamma @ gamma / eps_b**2) ** n
+        if A + B == 0.0:
+            continue                                   # a bond the path does not stretch
+        s_pk = (2 * q_pk / (A + math.sqrt(A * A + 4 * q_pk * B))) ** (1 / n)
+        a = 0.5 * (k * eps_n**2 + r * gamma @ gamma)
+        pre = quad(lambda s, A=A, B=B, a=a: math.exp(-c * (A * s**n + B * s ** (2 * n))) * 2 * a * s,
+                   0.0, s_pk, epsabs=0.0, epsrel=1e-12)[0]
+        total += w * (pre + beta * 2 * a * s_pk**2 * w_post / kappa_pk**2)
+    return total
+
+
+@pytest.mark.parametrize("path, max_strain", [("uniaxial-strain", 150.0), ("shear", 1000.0)])
+@pytest.mark.parametrize("size", [0.01, 0.04])
+def test_crack_band_stretches_the_post_peak_energy_of_every_bond(path, max_strain, size):
+    """Off triaxial tension the bonds also shear. The crack band stretches each bond's branch past its
+    peak in its equivalent stretch (degree 1 in the strain on every ray), so along any proportional
+    path every bond's post-peak energy is β times the normal-shaped one and the point dissipates the
+    bond-by-bond closed form (`crack_band_energy_closed_form`): uniaxial strain (axis bonds normal,
+    diagonals mixed) and simple shear (axis bonds in pure shear, diagonals in tension and compression),
+    two sizes a factor 4 apart, within 1e-4 (measured: under 1e-5, the trapezoidal work of 8000 steps
+    and f_min = 1e-6 of stiffness left). A stretch of κ = q^(1/n) itself, degree 2 in the strain where
+    the shear term dominates, misses it by tens of per cent."""
+    rule = get_rule("lebedev-14")
+    paper_energy = vmib.separation_energy(PARAMS.E, PARAMS.nu, PARAMS.eps_t, PARAMS.c, PARAMS.n)
+    fracture_energy = 2.0 * paper_energy * 0.04
+    direction = np.zeros((3, 3))
+    if path == "shear":
+        direction[0, 1] = direction[1, 0] = 0.5
+    else:
+        direction[0, 0] = 1.0
+    band = drive(vmib_point(PARAMS, rule.name, fracture_energy=fracture_energy, element_size=size),
+                 path, max_strain * PARAMS.eps_t, 8000)
+    expected = crack_band_energy_closed_form(rule, fracture_energy, size, direction)
+    assert band["dissipated_energy"][-1] == pytest.approx(expected, rel=1e-4)
 
 
 def test_crack_band_refuses_a_cell_too_coarse_for_the_fracture_energy():

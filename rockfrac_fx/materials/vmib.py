@@ -106,12 +106,30 @@ def power(x, n):
     return result
 
 
-def bond_exponent(eps_n, gamma, eps_t, eps_c, n):
-    """q = κ^n of one bond (UFL): the exponent of f = exp(−c q)."""
+def bond_exponent(eps_n, gamma, eps_t, eps_c, n, peak=None):
+    """q = κ^n of one bond (UFL): the exponent of f = exp(−c q).
+
+    peak: q_pk = 1/(c n) with a crack band (None: the paper's q). Past the peak q is then replaced by
+    the bond's equivalent exponent q_e = q_pk ηⁿ, η the strain's magnitude over the one at which the
+    ray through it reaches q_pk: with A = (|ε_n|/ε_b)ⁿ and B = (|γ|²/ε_b²)ⁿ, q(tε) = A tⁿ + B t²ⁿ, and
+    solving for the peak gives q_e = ½ (A + √(A² + 4 q_pk B)). q_e = q for a bond without shear and
+    where q ≤ q_pk; it is of degree n in the strain on every ray, so the crack band's stretch of κ_e =
+    q_e^(1/n) scales every bond's post-peak energy (docs/design.md §3). The root's argument is at least
+    q_pk² where the branch is taken, so bounding it there keeps the derivative finite at zero strain."""
     eps_b = ufl.conditional(ufl.ge(eps_n, 0.0), eps_t, eps_c)
     normal = power(abs(eps_n) / eps_b, n)
     shear = power(ufl.dot(gamma, gamma) / eps_b**2, n)   # |γ|² as a dot product: never negative
-    return normal + shear
+    q = normal + shear
+    if peak is None:
+        return q
+    root = ufl.sqrt(ufl.max_value(normal**2 + 4 * peak * shear, peak**2))
+    return ufl.conditional(ufl.gt(q, peak), 0.5 * (normal + root), q)
+
+
+def peak_exponent(c, n):
+    """q_pk = 1/(c n): a bond's exponent at its peak (κ_pk = q_pk^(1/n), `peak_stretch`); numbers or
+    UFL constants."""
+    return 1.0 / (c * n)
 
 
 def separation_integrals(c: float, n: float) -> tuple[float, float]:
@@ -153,12 +171,13 @@ def bond_integrity_values(kappa: np.ndarray, c: float, n: float,
                     np.exp(-c * kappa**n))
 
 
-def stretches(eps, rule: SphereRule, eps_t, eps_c, n) -> ufl.core.expr.Expr:
-    """UFL vector of κ = q^(1/n) for every direction of the rule (what the history stores)."""
+def stretches(eps, rule: SphereRule, eps_t, eps_c, n, peak=None) -> ufl.core.expr.Expr:
+    """UFL vector of κ = q^(1/n) for every direction of the rule (what the history stores); with a
+    crack band (`peak` = q_pk) the equivalent stretch κ_e (`bond_exponent`)."""
     values = []
     for xi in rule.directions:
         eps_n, gamma = bond_kinematics(eps, xi)
-        values.append(bond_exponent(eps_n, gamma, eps_t, eps_c, n) ** (1.0 / n))
+        values.append(bond_exponent(eps_n, gamma, eps_t, eps_c, n, peak) ** (1.0 / n))
     return ufl.as_vector(values)
 
 
@@ -189,7 +208,7 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
         if linear:
             sigma = sigma + float(w) * bond
             continue
-        q = bond_exponent(eps_n, gamma, eps_t, eps_c, n)
+        q = bond_exponent(eps_n, gamma, eps_t, eps_c, n, None if stretch is None else peak_exponent(c, n))
         if history is not None:
             q_max = power(history[i], n)
             q = ufl.conditional(ufl.ge(q, q_max), q, q_max) if loading_ties else ufl.max_value(q, q_max)
@@ -210,7 +229,8 @@ def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, his
     for i, (xi, w) in enumerate(zip(rule.directions, rule.weights, strict=True)):
         eps_n, gamma = bond_kinematics(eps, xi)
         q_old = power(history[i], n)
-        q = ufl.max_value(bond_exponent(eps_n, gamma, eps_t, eps_c, n), q_old)
+        peak = None if stretch is None else peak_exponent(c, n)
+        q = ufl.max_value(bond_exponent(eps_n, gamma, eps_t, eps_c, n, peak), q_old)
         psi = 0.5 * (k * eps_n**2 + r * ufl.dot(gamma, gamma))
         beta = None if stretch is None else stretch[i]
         drop = bond_integrity(q_old, c, n, beta) - bond_integrity(q, c, n, beta)
@@ -385,7 +405,8 @@ class BondHistory:
         self.trial = fem.Function(space)
         self.integrity = fem.Function(compat.dg0_space(domain), name="bond_integrity")
         k = law.const
-        self.expr = compat.expression(stretches(eps, law.rule, k["eps_t"], k["eps_c"], k["n"]), space)
+        peak = None if law.stretch is None else peak_exponent(k["c"], k["n"])
+        self.expr = compat.expression(stretches(eps, law.rule, k["eps_t"], k["eps_c"], k["n"], peak), space)
 
     @property
     def peak(self) -> float:
