@@ -299,6 +299,7 @@ def figures(run: Run, title: str, curve: Curve) -> None:
     bounds = np.array([lo, hi])
     if gathered is not None:
         render_cells(out / "damage.png", *gathered, bounds, f"{title}: damage (cells > 0.1)", "damage")
-    if run.crack_polygons is not None:
-        render_cracks(out / "cracks.png", run.crack_polygons, bounds,
-                      f"{title}: crack surface ({len(run.crack_polygons)} cut cells)")
+    if run.crack is not None:
+        grown = int(np.count_nonzero(run.crack.cut_step > 0))
+        render_cracks(out / "cracks.png", run.crack, bounds,
+                      f"{title}: crack surface ({len(run.crack)} cut cells, {grown} grown)")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -170,30 +171,55 @@ def render_cells(path: Path, coords: np.ndarray, values: np.ndarray, bounds: np.
     plotter.close()
 
 
-def gather_polygons(partition, comm: MPI.Comm) -> np.ndarray | None:
-    """Section polygons (k, 4, 3; NaN 4th row for triangles) of the owned cut cells, on rank 0."""
-    parts = comm.gather(partition.polygon, root=0)
-    return np.concatenate(parts) if comm.rank == 0 else None
+@dataclass(frozen=True)
+class Crack:
+    """The crack on rank 0: one section polygon per owned cut cell (k, 4, 3; a NaN 4th row for a
+    triangle) and the step that cut it (0: a flaw given before the first step)."""
+
+    polygons: np.ndarray
+    cut_step: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.polygons)
+
+    def select(self, mask: np.ndarray) -> Crack:
+        return Crack(self.polygons[mask], self.cut_step[mask])
 
 
-def crack_surface(polygons: np.ndarray):
-    """A pyvista PolyData of the crack: one triangle or quadrilateral per cut cell."""
+def gather_crack(cells, comm: MPI.Comm) -> Crack | None:
+    """The sections and cut steps of the owned cut cells of `cells` (an epm CutCells), on rank 0."""
+    part = cells.partition
+    parts = comm.gather((part.polygon, cells.cut_step[part.cells]), root=0)
+    if comm.rank != 0:
+        return None
+    return Crack(np.concatenate([p[0] for p in parts]).reshape(-1, 4, 3),
+                 np.concatenate([p[1] for p in parts]))
+
+
+def crack_surface(crack: Crack):
+    """A pyvista PolyData of the crack: one triangle or quadrilateral per cut cell, with its cut step as
+    the cell data `cut_step` (what ParaView colours by)."""
     import pyvista as pv
 
+    polygons = crack.polygons
     tri = np.isnan(polygons[:, 3, 0])
-    faces, points = [], []
+    faces, points, steps = [], [], []
     offset = 0
-    for count, group in ((3, polygons[tri, :3]), (4, polygons[~tri])):
+    for count, mask in ((3, tri), (4, ~tri)):
+        group = polygons[mask, :count]
         k = len(group)
         if k == 0:
             continue
         points.append(group.reshape(-1, 3))
         ids = offset + np.arange(count * k).reshape(k, count)
         faces.append(np.hstack([np.full((k, 1), count), ids]).ravel())
+        steps.append(crack.cut_step[mask])
         offset += count * k
     if not points:
         return pv.PolyData()
-    return pv.PolyData(np.vstack(points), np.concatenate(faces))
+    surface = pv.PolyData(np.vstack(points), np.concatenate(faces))
+    surface.cell_data["cut_step"] = np.concatenate(steps)
+    return surface
 
 
 class CrackWriter:
@@ -206,32 +232,39 @@ class CrackWriter:
         if comm.rank == 0:
             self.dir.mkdir(parents=True, exist_ok=True)
 
-    def write(self, partition, step: int) -> np.ndarray | None:
-        polygons = gather_polygons(partition, self.comm)
+    def write(self, cells, step: int) -> Crack | None:
+        """Write the sections of `cells` (an epm CutCells) as the crack of `step` (collective)."""
+        crack = gather_crack(cells, self.comm)
         name = f"crack_{step:04d}.vtp"
         self.entries.append((float(step), f"cracks/{name}"))   # on every rank: callers branch on it
         if self.comm.rank != 0:
             return None
-        crack_surface(polygons).save(str(self.dir / name))
+        crack_surface(crack).save(str(self.dir / name))
         rows = "\n".join(f'    <DataSet timestep="{t:g}" file="{f}"/>' for t, f in self.entries)
         pvd = f'<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n{rows}\n'
         pvd += "  </Collection>\n</VTKFile>\n"
         tmp = self.dir.parent / "cracks.pvd.tmp"
         tmp.write_text(pvd)
         os.replace(tmp, self.dir.parent / "cracks.pvd")
-        return polygons
+        return crack
 
 
-def render_cracks(path: Path, polygons: np.ndarray, bounds: np.ndarray, title: str) -> None:
-    """Off-screen PNG of the crack surface inside the domain's outline."""
+def render_cracks(path: Path, crack: Crack, bounds: np.ndarray, title: str) -> None:
+    """Off-screen PNG of the crack surface inside the domain's outline: the given flaws (cut step 0) in
+    grey, the grown sections coloured by the step that cut them."""
     import pyvista as pv
 
     pv.OFF_SCREEN = True
     plotter = pv.Plotter(off_screen=True, window_size=(900, 700))
     box = pv.Box(bounds=(bounds[0, 0], bounds[1, 0], bounds[0, 1], bounds[1, 1], bounds[0, 2], bounds[1, 2]))
     plotter.add_mesh(box, style="wireframe", color="black")
-    if len(polygons):
-        plotter.add_mesh(crack_surface(polygons), color="firebrick", show_edges=True, edge_color="gray")
+    flaws = crack.cut_step <= 0
+    if flaws.any():
+        plotter.add_mesh(crack_surface(crack.select(flaws)), color="lightgray", show_edges=True,
+                         edge_color="gray")
+    if (~flaws).any():
+        plotter.add_mesh(crack_surface(crack.select(~flaws)), scalars="cut_step", cmap="viridis",
+                         show_edges=True, edge_color="gray", scalar_bar_args={"title": "step cut"})
     plotter.add_text(title, font_size=10)
     plotter.view_isometric()
     plotter.screenshot(str(path))

@@ -18,7 +18,7 @@ import numpy as np
 from dolfinx import fem
 
 from rockfrac_fx import checkpoint
-from rockfrac_fx.output import CrackWriter, RunOutput, gather_polygons, json_default
+from rockfrac_fx.output import CrackWriter, RunOutput, gather_crack, json_default
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.stepping import LoadStepper, StepperOptions, StepRecord
 from rockfrac_fx.validate import EXIT_NOT_CONVERGED, ParameterError
@@ -73,7 +73,7 @@ class Run:
         self.output = RunOutput(out_dir, self.comm, fields, list(STEP_COLUMNS) + list(observables),
                                 resume_step=None if resumed is None else resumed["step"])
         self.cracks = CrackWriter(self.output.dir, self.comm) if scene.epm is not None else None
-        self.crack_polygons = None
+        self.crack = None
         self.last_crack = (scene.epm.cells.count(), scene.epm.cells.area()) if scene.epm is not None else None
         self.rows: list[dict] = []
         if resumed is not None:
@@ -88,9 +88,10 @@ class Run:
         self.output.write_row(row)
         self.output.write_fields(float(record.step))
         if self.scene.epm is not None:
+            self.scene.epm.cells.stamp(record.step)
             self.last_crack = (self.scene.epm.cells.count(), self.scene.epm.cells.area())
         if self.cracks is not None and (record.changes or not self.cracks.entries):
-            self.crack_polygons = self.cracks.write(self.scene.epm.cells.partition, record.step)
+            self.crack = self.cracks.write(self.scene.epm.cells, record.step)
         self.output.write_summary(self._progress())
         if self.checkpoint_every and record.step % self.checkpoint_every == 0:
             self.save_checkpoint()
@@ -134,7 +135,7 @@ class Run:
             kept = [(t, f) for t, f in state["cracks"] if (self.output.dir / f).exists()] \
                 if self.comm.rank == 0 else None
             self.cracks.entries = self.comm.bcast(kept, root=0)
-            self.crack_polygons = gather_polygons(self.scene.epm.cells.partition, self.comm)
+            self.crack = gather_crack(self.scene.epm.cells, self.comm)
         log0(self.comm, f"restart: step {self.stepper.step}, load fraction {self.stepper.fraction:.6g}")
 
     def column(self, name: str) -> np.ndarray:
@@ -145,7 +146,8 @@ class Run:
         start = time.perf_counter()
         self.output.write_fields(float(self.stepper.step))
         if self.cracks is not None and not self.cracks.entries:
-            self.crack_polygons = self.cracks.write(self.scene.epm.cells.partition, self.stepper.step)
+            self.scene.epm.cells.stamp(self.stepper.step)
+            self.crack = self.cracks.write(self.scene.epm.cells, self.stepper.step)
         report = self.stepper.run(max_steps=max_steps)
         summary = {
             "scene": self.scene.name,

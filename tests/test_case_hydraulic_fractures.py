@@ -121,6 +121,28 @@ def test_propagation_after_breakdown_stays_physical(injected, module_tmp):
     np.testing.assert_allclose(injected["area_middle"], injected["area_middle"][0], rtol=1e-12)
 
 
+def cut_steps(path: Path) -> np.ndarray:
+    """The cut step of every section of a crack_NNNN.vtp, sorted."""
+    import pyvista as pv
+
+    return np.sort(np.asarray(pv.read(str(path)).cell_data["cut_step"]))
+
+
+def test_crack_files_record_the_step_that_cut_each_cell(injected, module_tmp):
+    """Each section carries the step that cut it: the flaws (crack_0000.vtp's sections) step 0, and in
+    the last crack file, for every recorded step s, the sections cut at steps ≤ s number the history's
+    cut_cells of step s (the two are counted independently: the history from the cut cells' count after
+    the step, the files from the stamps)."""
+    out = Path(module_tmp) / "hydraulic_fractures_volume"
+    flaws = cut_steps(out / "cracks" / "crack_0000.vtp")
+    np.testing.assert_array_equal(flaws, 0)
+    last = cut_steps(sorted((out / "cracks").glob("crack_*.vtp"))[-1])   # written at steps that cut
+    assert np.count_nonzero(last == 0) == len(flaws)
+    counted = [np.count_nonzero(last <= s) for s in injected["step"]]
+    np.testing.assert_array_equal(counted, injected["cut_cells"])
+    assert last.max() > 0
+
+
 def test_volume_control_restarts_with_its_pressure(history, injected, module_tmp):
     """A restart from the last checkpoint (every 7 steps: step 7, or 14 where the stepper cut back on
     the way) redoes every step after it as the uninterrupted run did (its history holds the new steps):
@@ -146,6 +168,8 @@ def test_volume_control_restarts_with_its_pressure(history, injected, module_tmp
         np.testing.assert_allclose(again[column], after[column], rtol=1e-12, err_msg=column)
     flags = [json.loads((d / "summary.json").read_text())["mechanism"] for d in (first, out)]
     assert flags[0] == flags[1]
+    final = [cut_steps(sorted((d / "cracks").glob("crack_*.vtp"))[-1]) for d in (first, out)]
+    np.testing.assert_array_equal(final[1], final[0])         # the checkpoint carries the cut steps
 
 
 @pytest.mark.parametrize("option, value, named", [("--spacing", "0.1", "spacing"),

@@ -52,7 +52,8 @@ class CutCells:
 
     Owners decide: `add` takes owned cells only and ghosts follow by a forward scatter. Stateful: the
     DG0 fields and, per cell, the partition (kind, polygon, area, and the input nodes of group B: the
-    local vertex order depends on the partitioning of the mesh)."""
+    local vertex order depends on the partitioning of the mesh) and the step that cut it (`cut_step`,
+    −1 where uncut: set by `stamp`, which the run calls once per accepted step; output only)."""
 
     key = "cut"
     FIELDS = ("cut", "pressurised", "weight", "normal", "gap")
@@ -73,6 +74,7 @@ class CutCells:
                                                             self.vertices[:, 2] - self.vertices[:, 0]),
                                        self.vertices[:, 3] - self.vertices[:, 0])) / 6.0
         self.partition = Partition.empty()   # owned cut cells, sorted by cell index
+        self.cut_step = np.full(len(self.volume), -1, dtype=np.int64)
         self._input_vertices = compat.cell_input_vertices(domain)
 
     def state(self) -> State:
@@ -83,7 +85,8 @@ class CutCells:
         polygon, side_b = np.zeros((n, 4, 3)), np.full((n, 4), -1, dtype=np.int64)
         kind[part.cells], area[part.cells], polygon[part.cells] = part.kind, part.area, part.polygon
         side_b[part.cells] = np.where(part.side_b, self._input_vertices[part.cells], -1)
-        return State(cells=cells | {"kind": kind, "area": area, "polygon": polygon, "side_b_nodes": side_b})
+        return State(cells=cells | {"kind": kind, "area": area, "polygon": polygon, "side_b_nodes": side_b,
+                                    "cut_step": self.cut_step.copy()})
 
     def restore_state(self, state: State) -> None:
         c = state.cells
@@ -91,11 +94,18 @@ class CutCells:
             f = getattr(self, name)
             f.x.array[:] = c[name].reshape(-1)
             f.x.scatter_forward()
+        self.cut_step[:] = c["cut_step"].reshape(-1)
         cells = np.flatnonzero(c["cut"][: self.n_owned, 0] > 0.5)
         side_b = (self._input_vertices[cells][:, :, None] == c["side_b_nodes"][cells][:, None, :]).any(axis=2)
         self.partition = Partition(cells=cells.astype(np.int64), normal=c["normal"][cells], side_b=side_b,
                                    kind=c["kind"][cells].astype(np.int8), polygon=c["polygon"][cells],
                                    area=c["area"][cells], gap_vector=c["gap"][cells])
+
+    def stamp(self, step: int) -> None:
+        """Record `step` as the cut step of the owned cells cut since the last stamp."""
+        cells = self.partition.cells
+        fresh = cells[self.cut_step[cells] < 0]
+        self.cut_step[fresh] = step
 
     @property
     def mask(self) -> np.ndarray:
