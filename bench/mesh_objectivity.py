@@ -10,9 +10,10 @@ ranks, with the paper's law and with a fracture energy G_f:
 - the bar with a weak layer (cases/weak_layer_bar.py, 10, 20 and 40 layers; the layer is one cell, one
   cell across the section: refining the section too lets the homogeneous layer localise, and which
   cells it picks is then decided by round-off, so serial and 2-rank runs part, see docs/design.md §3):
-  the energy per unit section the whole bar dissipated, less the closed-form share of the elastic rest
-  (its pre-peak dissipation, the same with and without G_f: the rest never passes its peak), is the
-  layer's energy per unit crack area;
+  the energy per unit section the whole bar dissipated, less the closed-form share of the rest (what it
+  dissipates before the layer peaks; with G_f its oblique bonds pass their own peaks before that and
+  follow the band's branch, so the closed form is that of the band's point law too), is the layer's
+  energy per unit crack area, beside the layer's closed form (the point law's, `weak_layer_bar.reference`);
 - the notched demo block (cases/demo_notched_tension.py, 5×5×9, 6×6×11 and 7×7×13 nodes): its peak
   force and its dissipated energy over the crack area it grew.
 
@@ -92,13 +93,16 @@ def main() -> None:
 def measure_bar(layers: int, energy: float | None, rows: list[dict], summary: dict, wall: float) -> dict:
     from cases import weak_layer_bar as bar
 
-    ref = bar.reference(bar.parser().parse_args(["--layers", str(layers)]))
+    extra = [] if energy is None else ["--fracture-energy", str(energy)]
+    ref = bar.reference(bar.parser().parse_args(["--layers", str(layers), *extra]))
     area = bar.SIDE**2
     rest = ref.rest_dissipation / area
     total = float(rows[-1]["dissipation_total"]) / area if rows else float("nan")
+    layer = (ref.dissipation[-1] - ref.rest_dissipation) / area
     return {"layers": layers, "h": bar.L / layers, "fracture_energy": energy, "end": summary.get("end", ""),
             "steps": len(rows), "wall_s": wall, "peak_force": max(abs(float(r["force"])) for r in rows),
-            "dissipation_per_area": total, "rest_per_area": rest, "layer_per_area": total - rest}
+            "dissipation_per_area": total, "rest_per_area": rest, "layer_per_area": total - rest,
+            "layer_closed_form": layer}
 
 
 def measure_demo(nodes, energy: float | None, rows: list[dict], summary: dict, wall: float) -> dict:
@@ -148,12 +152,12 @@ def render(results: dict, docs: Path) -> None:
     plt.close(fig)
     lines += ["## Bar with a weak layer", "",
               "| layers | h [m] | G_f [J/m²] | steps | end | peak force [kN] | energy / section [J/m²] | "
-              "rest (closed form) | layer per crack area [J/m²] |",
-              "|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
+              "rest (closed form) | layer per crack area [J/m²] | layer, closed form [J/m²] |",
+              "|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|"]
     for r in results["bar"]:
         lines.append(f"| {r['layers']} | {r['h']:.4g} | {r['fracture_energy'] or 'off'} | {r['steps']} | "
                      f"{r['end']} | {1e-3 * r['peak_force']:.4g} | {r['dissipation_per_area']:.4g} | "
-                     f"{r['rest_per_area']:.4g} | {r['layer_per_area']:.4g} |")
+                     f"{r['rest_per_area']:.4g} | {r['layer_per_area']:.4g} | {r['layer_closed_form']:.4g} |")
     for energy in (None, BAR_ENERGY):
         rows = [r for r in results["bar"] if r["fracture_energy"] == energy]
         lines.append(f"\nSpread over the meshes, {'paper' if energy is None else 'G_f'}: layer energy per "
@@ -179,10 +183,10 @@ def render(results: dict, docs: Path) -> None:
               "its width.",
               "- With G_f the energy per crack area depends much less on the mesh, but it is not constant: "
               "the branch before each bond's peak is the paper's on every mesh, so a band still dissipates "
-              "h × its pre-peak energy density on top of the stretched part (docs/design.md §3), and the "
-              "mode I paths of these scenes are not the triaxial tension the stretch is calibrated on, so "
-              "the energy per area is G_f times a path factor, not G_f. Both parts converge as h falls; "
-              "neither vanishes at these sizes.",
+              "h × its pre-peak energy density on top of the stretched part, and the mode I paths of these "
+              "scenes are not the triaxial tension the stretch is calibrated on, so the energy per area is "
+              "G_f times a path factor Π plus a term linear in h (docs/design.md §3: under uniaxial strain "
+              "Π = 0.32, the bar's layer closed form above). The second part vanishes as h falls.",
               "- A run marked other than `separated` was forced through a step (explicit breaking or a "
               "secant jump, `unstable_steps` in its summary): its dissipated energy counts the energy a "
               "jump released at once and is not comparable.", ""]

@@ -30,7 +30,7 @@ from meshes.box import box_mesh
 from rockfrac_fx.case import Curve, add_assembly_argument, add_path_arguments, case_parser, run_case
 from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.loading import Displacement, Face, Fixed
-from rockfrac_fx.materials.vmib import VMIB, VMIBParameters
+from rockfrac_fx.materials.vmib import VMIB, VMIBParameters, crack_band_stretch, peak_stretch
 from rockfrac_fx.point import drive, vmib_point
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.sphere import get_rule
@@ -103,9 +103,25 @@ class Reference:
         return float(np.interp(-force, -self.force[k:], self.dissipation[k:]))
 
 
-def _strain_curve(params: VMIBParameters, rule: str, max_strain: float, points: int):
-    out = drive(vmib_point(params, rule), "uniaxial-strain", max_strain, points)
+def _strain_curve(params: VMIBParameters, rule: str, max_strain: float, points: int,
+                  fracture_energy: float | None, h: float):
+    """The uniaxial-strain curve of the point law; with a crack band that of a cell h thick along z:
+    in uniaxial strain along z every cell of the bar opens along z, and each is one layer thick."""
+    law = vmib_point(params, rule, fracture_energy=fracture_energy,
+                     element_size=h if fracture_energy is not None else None)
+    out = drive(law, "uniaxial-strain", max_strain, points)
     return np.array(out["strain"]), np.array(out["stress"])
+
+
+def separation_strain(params: VMIBParameters, args: argparse.Namespace) -> float:
+    """A strain past the weak layer's full separation, in units of ε_t: 8 ε_t for the paper's law; with
+    a crack band the bonds' stretched branch reaches there β times further past the peak."""
+    if args.fracture_energy is None:
+        return 8.0
+    beta = float(crack_band_stretch(args.fracture_energy, L / args.layers, params.E, params.nu, params.eps_t,
+                                    params.c, params.n))
+    kappa_pk = peak_stretch(params.c, params.n)
+    return kappa_pk + max(beta, 1.0) * (8.0 - kappa_pk)
 
 
 def _dissipated(strain: np.ndarray, stress: np.ndarray) -> np.ndarray:
@@ -119,9 +135,10 @@ def reference(args: argparse.Namespace, points: int = 4000) -> Reference:
     full separation), the rest at the same σ on its loading branch up to the layer's peak σ_max, then
     on the secant from there: ε_r = ε_r(σ_max) σ/σ_max. u = h ε_w + (L − h) ε_r, F = A σ, and
     D = A (h D_w(ε_w) + (L − h) D_r(ε_r,max)): the rest dissipates too, before the layer peaks."""
-    p, h, area = VMIBParameters(), L / args.layers, SIDE**2
-    ew, sw = _strain_curve(weak_parameters(args), args.rule, 8 * p.eps_t, points)
-    er, sr = _strain_curve(p, args.rule, 1.5 * p.eps_t, points)
+    p, h, area, weak = VMIBParameters(), L / args.layers, SIDE**2, weak_parameters(args)
+    ew, sw = _strain_curve(weak, args.rule, separation_strain(weak, args) * p.eps_t, points,
+                           args.fracture_energy, h)
+    er, sr = _strain_curve(p, args.rule, 1.5 * p.eps_t, points, args.fracture_energy, h)
     k, kr = int(np.argmax(sw)), int(np.argmax(sr))
     if not sr[kr] > sw[k]:
         raise ValueError("the weak layer must peak below the rest")

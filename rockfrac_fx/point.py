@@ -106,8 +106,9 @@ class PointLaw:
 def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool = True,
                linear: bool = False, fracture_energy: float | None = None,
                element_size: float | None = None) -> PointLaw:
-    """The VMIB law at a point; the state is κ_max per direction (as in the scenes). With a fracture
-    energy [J/m²] and an element size [m], the crack band's stretch of a cell that size in every
+    """The VMIB law at a point; the state is the bond history per direction, as in the scenes (κ_max,
+    or with a crack band the damage). With a fracture energy [J/m²] and an element size [m], the crack
+    band's stretch of a cell that size in every
     direction (refused where the stretch would fall below 1)."""
     params.check()
     rule = get_rule(rule_name)
@@ -124,14 +125,13 @@ def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool =
             raise ParameterError(f"element-size = {element_size:g} m: must be under {largest:.4g} m for "
                                  f"fracture-energy = {fracture_energy:g} J/m² (a larger cell dissipates "
                                  "more before its bonds peak)")
-        stretch = ufl.as_vector([beta] * rule.num_directions)
+        stretch = beta
 
     def stress(eps, state, **p):
         return vmib.stress(eps, rule, **p, history=state, linear=linear, stretch=stretch)
 
     def update(eps, state, **p):
-        peak = None if stretch is None else vmib.peak_exponent(p["c"], p["n"])
-        current = vmib.stretches(eps, rule, p["eps_t"], p["eps_c"], p["n"], peak)
+        current = vmib.history_measures(eps, rule, p["eps_t"], p["eps_c"], p["c"], p["n"], stretch)
         return ufl.as_vector([ufl.max_value(current[i], state[i]) for i in range(rule.num_directions)])
 
     if not irreversible or linear:

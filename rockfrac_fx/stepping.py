@@ -180,6 +180,9 @@ class StepperOptions:
     #                                  iteration count: the same on any number of ranks)
     min_dissipation: float = 1 / 4096  # smallest Δτ, as a fraction of the first one
     max_dissipation_ratio: float = 4.0   # reject a step whose law dissipates more than this × Δτ
+    max_stored_share: float = 0.5    # Δτ at most this share of the committed state's stored energy
+    #                                  (the tail to separation: the trapezoidal dissipation of a step
+    #                                  is only as good as the force path is straight across it)
     end_force_fraction: float = 0.0  # end (separated) once |reaction| < this × its peak (0: never)
     event_tolerance: float = 1e-6    # event control: the load of an event is settled when the next
     #                                  event's scale is 1 to this (contact changes make it iterate)
@@ -198,6 +201,7 @@ class StepperOptions:
         check_int_range("optimal_iterations", self.optimal_iterations, low=1)
         check_finite_range("min_dissipation", self.min_dissipation, low=0.0, high=1.0, low_open=True)
         check_finite_range("max_dissipation_ratio", self.max_dissipation_ratio, low=1.0)
+        check_finite_range("max_stored_share", self.max_stored_share, low=0.0, high=1.0, low_open=True)
         check_finite_range("end_force_fraction", self.end_force_fraction, low=0.0, high=1.0, high_open=True)
         check_finite_range("event_tolerance", self.event_tolerance, low=0.0, high=0.1, low_open=True)
         check_int_range("event_iterations", self.event_iterations, low=1)
@@ -623,7 +627,8 @@ class LoadStepper:
         factor = min(0.5 ** ((step.advance_iterations - o.optimal_iterations) / 4), 2.0) if o.adapt else 1.0
         if abs(increment) > o.max_step:     # no larger load steps than load control would take
             factor = min(factor, o.max_step / abs(increment))
-        self.amount = max(self.amount * factor, o.min_dissipation * self.first_amount)
+        amount = min(self.amount * factor, o.max_stored_share * self.problem.path.energy())
+        self.amount = max(amount, o.min_dissipation * self.first_amount)
         if increment > 0.0 and share <= o.reload_fraction:
             self.mode = LOAD
             self.log(f"step {self.step}: back to load control (λ grows and the step dissipated {share:.2g} "

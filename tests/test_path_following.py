@@ -15,6 +15,7 @@ from cases import weak_layer_bar as bar
 from rockfrac_fx import compat
 
 BAR = ["--layers", "10", "--rule", "lebedev-14", "--steps", "50"]
+BAND = [*BAR, "--fracture-energy", "400"]    # G_f / h = 4000 J/m³, five times the pre-peak density
 
 
 def history(out: Path) -> list[dict]:
@@ -26,12 +27,16 @@ def column(rows: list[dict], name: str) -> np.ndarray:
     return np.array([float(r[name]) for r in rows])
 
 
-@pytest.fixture(scope="module")
-def traced(module_tmp):
-    out = Path(module_tmp) / "bar_dissipation"
-    assert bar.main([*BAR, "--out", str(out)]) == 0
+def trace(module_tmp, argv: list[str], name: str):
+    out = Path(module_tmp) / name
+    assert bar.main([*argv, "--out", str(out)]) == 0
     MPI.COMM_WORLD.barrier()
     return out, history(out), json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def traced(module_tmp):
+    return trace(module_tmp, BAR, "bar_dissipation")
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +44,21 @@ def closed_form():
     return bar.reference(bar.parser().parse_args(BAR))
 
 
-def test_traced_points_lie_on_the_closed_form_through_the_snap_back(traced, closed_form):
+@pytest.fixture(scope="module")
+def band_traced(module_tmp):
+    return trace(module_tmp, BAND, "bar_band")
+
+
+@pytest.fixture(scope="module")
+def band_closed_form():
+    return bar.reference(bar.parser().parse_args(BAND))
+
+
+LAWS = {"paper": ("traced", "closed_form"), "crack band": ("band_traced", "band_closed_form")}
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_traced_points_lie_on_the_closed_form_through_the_snap_back(law, request):
     """Every converged state (u, F) lies within 1 % of the closed-form curve (distance in units of the
     peak's u and F: the FE bar is exact for uniaxial strain, the curve's sampling and Newton's
     tolerance are far below), the path passes the turning point (the displacement falls over steps
@@ -47,8 +66,11 @@ def test_traced_points_lie_on_the_closed_form_through_the_snap_back(traced, clos
     with the reaction below 1 % of its peak and no step forced through. The last state, the one that
     ends the run, is held to the separation checks only: a last step whose Δτ exceeds what the layer
     has left overshoots past full separation, beyond the closed form's range (whether it does is
-    decided at round-off: by how far above the end force the step before it stopped)."""
-    out, rows, summary = traced
+    decided at round-off: by how far above the end force the step before it stopped). With the crack
+    band the closed form is the band's point law with the element size h = L/N: in uniaxial strain
+    every cell opens along the bar, across which each is one layer thick, so the scene's band width
+    (the extent along the opening) must be h in every cell."""
+    (out, rows, summary), closed_form = (request.getfixturevalue(name) for name in LAWS[law])
     u, force = column(rows, "displacement"), column(rows, "force")
     distances = [closed_form.distance(a, b) for a, b in zip(u[:-1], force[:-1], strict=True)]
     assert max(distances) < 0.01, max(distances)
@@ -61,11 +83,13 @@ def test_traced_points_lie_on_the_closed_form_through_the_snap_back(traced, clos
     assert force[-1] < 0.01 * force.max()
 
 
-def test_dissipated_energy_is_the_layer_and_rest_energy(traced, closed_form):
+@pytest.mark.parametrize("law", LAWS)
+def test_dissipated_energy_is_the_layer_and_rest_energy(law, request):
     """The accumulated dissipation (Σ of the steps' ½(R₀λ − λ₀R)) equals the closed form's
     A (h D_w + (L − h) D_r) at the last state within 2 % (the trapezoidal work of each step; measured
-    0.3 %), and it grows monotonically: every step dissipates, none restores energy."""
-    _, rows, _ = traced
+    0.3 % for the paper's law, 1.2 % with the crack band, whose longer tail the last steps cross in
+    larger strides), and it grows monotonically: every step dissipates, none restores energy."""
+    (_, rows, _), closed_form = (request.getfixturevalue(name) for name in LAWS[law])
     total = column(rows, "dissipation_total")
     expected = closed_form.dissipation_at(float(rows[-1]["force"]))
     assert total[-1] == pytest.approx(expected, rel=0.02)
@@ -112,11 +136,12 @@ def on_all_ranks_and_one(comm, module, argv: list[str], steps: int, record) -> t
 
 
 @pytest.mark.parallel
-def test_parallel_path_equals_serial(comm):
+@pytest.mark.parametrize("argv", [BAR, BAND], ids=["paper", "crack band"])
+def test_parallel_path_equals_serial(comm, argv):
     """The bar on all ranks and on one (`on_all_ranks_and_one`): the same steps and modes, the
     reactions and the dissipation equal to 1e-6 of the peak and of the total (LU on both; Newton's
     rtol 1e-9 amplified by the softening layer's conditioning)."""
-    parallel, serial = on_all_ranks_and_one(comm, bar, BAR, 60, lambda r, s: (
+    parallel, serial = on_all_ranks_and_one(comm, bar, argv, 60, lambda r, s: (
         r.control, r.fraction, s.reactions()[0], r.dissipation_total))
     assert [r[0] for r in parallel] == [r[0] for r in serial] and "dissipation" in {r[0] for r in serial}
     peak = max(abs(r[2]) for r in serial)

@@ -136,7 +136,7 @@ class Recorder:
         self.steps: list[tuple] = []
         self.forced: list[list[int]] = []
         history = scene.law.history
-        kappa = scene.law.kappa_max.x.array
+        kappa = scene.law.bond_history.x.array
         m, n = history.m, history.n_owned
         force = history.force
 
@@ -272,9 +272,9 @@ def forced_at_homogeneous_strain(comm) -> list[int]:
     largest = comm.allreduce(float(worst.max()), op=MPI.MAX)
     smallest = comm.allreduce(float(worst.min()), op=MPI.MIN)
     assert smallest > history.peak and largest / smallest - 1 < 1e-15
-    before = law.kappa_max.x.array.reshape(-1, history.m)[:n].copy()
+    before = law.bond_history.x.array.reshape(-1, history.m)[:n].copy()
     assert history.force() == 3
-    return gathered_keys(domain, (law.kappa_max.x.array.reshape(-1, history.m)[:n] != before).any(axis=1))
+    return gathered_keys(domain, (law.bond_history.x.array.reshape(-1, history.m)[:n] != before).any(axis=1))
 
 
 @pytest.mark.parallel
@@ -331,7 +331,7 @@ def test_vmib_unloads_and_reloads_along_the_secant(comm):
         return sigma
 
     def history():
-        return law.kappa_max.x.array.copy(), law.history.integrity.x.array.copy()
+        return law.bond_history.x.array.copy(), law.history.integrity.x.array.copy()
 
     loading = []
     options = StepperOptions(initial_step=0.05, max_step=0.05, min_step=0.05 / 64, growth=1.0)

@@ -209,7 +209,7 @@ def test_cut_candidates_follow_the_cut_integrity(comm, cut_integrity):
     n = law.history.n_owned
     keys = compat.original_cell_index(scene.domain)
     above = keys % 2 == 1
-    kappa = law.kappa_max.x.array.reshape(-1, law.rule.num_directions)
+    kappa = law.bond_history.x.array.reshape(-1, law.rule.num_directions)
     kappa[:, 3] = np.where(above, kappa_cut * (1 + 1e-9), kappa_cut * (1 - 1e-9))
     cells, normals = law.history.cut_candidates()
     assert normals is None
@@ -258,15 +258,15 @@ def test_crack_band_dissipates_the_fracture_energy_per_cell_size(size):
 def crack_band_energy_closed_form(rule, fracture_energy: float, size: float, direction: np.ndarray) -> float:
     """The energy per unit volume the crack band dissipates to full separation along the proportional
     path ε = s E (E = `direction`), computed bond by bond, independently of the law's UFL. With
-    A = (|ε_n|/ε_b)ⁿ, B = (|γ|²/ε_b²)ⁿ per unit s the exponent is A sⁿ + B s²ⁿ and ψ = a s²,
-    a = ½ (k ε_n² + r |γ|²); the bond peaks at s_pk, (s_pkⁿ = 2 q_pk / (A + √(A² + 4 q_pk B))). Before it
-    the bond follows the paper's f: ∫ f dψ by adaptive quadrature. Past it f is the normal bond's
-    stretched branch in η = s / s_pk, so its energy is β · 2 a s_pk² w_post / κ_pk²."""
+    A = (|ε_n|/ε_b)ⁿ, B = (|γ|²/ε_b²)ⁿ per unit s the paper's exponent is A sⁿ + B s²ⁿ, ψ = a s² with
+    a = ½ (k ε_n² + r |γ|²), and the bond's work is ∫ f dψ. Its ray force 2 a s f peaks at s_p,
+    s_pⁿ = 2 q_pk / (A + √(A² + 8 q_pk B)); the band keeps the paper's work up to s_p and multiplies
+    the paper's work beyond it by β: both by adaptive quadrature of the paper's f (to 6 s_p: beyond, the
+    exponent exceeds q_pk 6ⁿ, and f < e^(−324))."""
     k, r = vmib.bond_stiffness(PARAMS.E, PARAMS.nu)
     c, n = PARAMS.c, PARAMS.n
-    q_pk, kappa_pk = vmib.peak_exponent(c, n), vmib.peak_stretch(c, n)
+    q_pk = vmib.peak_exponent(c, n)
     beta = float(vmib.crack_band_stretch(fracture_energy, size, PARAMS.E, PARAMS.nu, PARAMS.eps_t, c, n))
-    _, w_post = vmib.separation_integrals(c, n)
     total = 0.0
     for xi, w in zip(rule.directions, rule.weights, strict=True):
         eps_n = xi @ direction @ xi
@@ -275,25 +275,28 @@ def crack_band_energy_closed_form(rule, fracture_energy: float, size: float, dir
         A, B = (abs(eps_n) / eps_b) ** n, (gamma @ gamma / eps_b**2) ** n
         if A + B == 0.0:
             continue                                   # a bond the path does not stretch
-        s_pk = (2 * q_pk / (A + math.sqrt(A * A + 4 * q_pk * B))) ** (1 / n)
+        s_p = (2 * q_pk / (A + math.sqrt(A * A + 8 * q_pk * B))) ** (1 / n)
         a = 0.5 * (k * eps_n**2 + r * gamma @ gamma)
-        pre = quad(lambda s, A=A, B=B, a=a: math.exp(-c * (A * s**n + B * s ** (2 * n))) * 2 * a * s,
-                   0.0, s_pk, epsabs=0.0, epsrel=1e-12)[0]
-        total += w * (pre + beta * 2 * a * s_pk**2 * w_post / kappa_pk**2)
+
+        def work(s, A=A, B=B, a=a):
+            return math.exp(-c * (A * s**n + B * s ** (2 * n))) * 2 * a * s
+
+        pre = quad(work, 0.0, s_p, epsabs=0.0, epsrel=1e-12)[0]
+        post = quad(work, s_p, 6 * s_p, epsabs=0.0, epsrel=1e-12)[0]    # f < exp(−6ⁿ/n) beyond
+        total += w * (pre + beta * post)
     return total
 
 
 @pytest.mark.parametrize("path, max_strain", [("uniaxial-strain", 150.0), ("shear", 1000.0)])
 @pytest.mark.parametrize("size", [0.01, 0.04])
 def test_crack_band_stretches_the_post_peak_energy_of_every_bond(path, max_strain, size):
-    """Off triaxial tension the bonds also shear. The crack band stretches each bond's branch past its
-    peak in its equivalent stretch (degree 1 in the strain on every ray), so along any proportional
-    path every bond's post-peak energy is β times the normal-shaped one and the point dissipates the
-    bond-by-bond closed form (`crack_band_energy_closed_form`): uniaxial strain (axis bonds normal,
-    diagonals mixed) and simple shear (axis bonds in pure shear, diagonals in tension and compression),
-    two sizes a factor 4 apart, within 1e-4 (measured: under 1e-5, the trapezoidal work of 8000 steps
-    and f_min = 1e-6 of stiffness left). A stretch of κ = q^(1/n) itself, degree 2 in the strain where
-    the shear term dominates, misses it by tens of per cent."""
+    """Off triaxial tension the bonds also shear. The crack band maps each bond's strain back along its
+    ray past the ray's force peak, so along any proportional path every bond's work past that peak is
+    β times the paper's and the point dissipates the bond-by-bond closed form
+    (`crack_band_energy_closed_form`): uniaxial strain (axis bonds normal, diagonals mixed) and simple
+    shear (axis bonds in pure shear, diagonals in tension and compression), two sizes a factor 4 apart,
+    within 1e-4 (the trapezoidal work of 8000 steps and f_min = 1e-6 of stiffness left). A stretch of
+    κ = q^(1/n) itself, of degree 2 in the strain where the shear term dominates, misses it by 40–70 %."""
     rule = get_rule("lebedev-14")
     paper_energy = vmib.separation_energy(PARAMS.E, PARAMS.nu, PARAMS.eps_t, PARAMS.c, PARAMS.n)
     fracture_energy = 2.0 * paper_energy * 0.04

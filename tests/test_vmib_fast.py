@@ -102,8 +102,9 @@ def test_residual_and_tangents_equal_the_form_path(comm, variant):
     form, fast = scene_pair(comm, variant)
     for scene in (form, fast):
         set_state(scene, wobble=0.1)
-    past = fast.material.state.law.kappa_max.x.array.max()
-    assert comm.allreduce(past, op=max) > vmib.peak_stretch(PARAMS.c, PARAMS.n)
+    history = fast.material.state
+    past = history.peaked if variant == "crack band" else history.history >= history.peak
+    assert comm.allreduce(int(past.sum()), op=sum) > 0
     if variant == "partition":
         assert fast.epm.cells.count() > 0
     for loading in (False, True):

@@ -25,16 +25,16 @@ from dataclasses import dataclass
 import numpy as np
 import ufl
 from dolfinx import fem
-from mpi4py import MPI
 from scipy import special
 
 from rockfrac_fx import compat
 from rockfrac_fx.materials.base import Material
 from rockfrac_fx.materials.cell_stress import CellStress
+from rockfrac_fx.materials.crack_band import BETA_MIN, CrackBand
 from rockfrac_fx.sphere import SphereRule
 from rockfrac_fx.state import State
 from rockfrac_fx.stepping import within_limit
-from rockfrac_fx.validate import ParameterError, check_choice, check_finite_range
+from rockfrac_fx.validate import check_choice, check_finite_range
 
 ASSEMBLIES = ("expression", "form")
 """How a scene assembles the VMIB bulk terms: "expression" evaluates σ and its tangents once per cell
@@ -106,24 +106,18 @@ def power(x, n):
     return result
 
 
-def bond_exponent(eps_n, gamma, eps_t, eps_c, n, peak=None):
-    """q = κ^n of one bond (UFL): the exponent of f = exp(−c q).
-
-    peak: q_pk = 1/(c n) with a crack band (None: the paper's q). Past the peak q is then replaced by
-    the bond's equivalent exponent q_e = q_pk ηⁿ, η the strain's magnitude over the one at which the
-    ray through it reaches q_pk: with A = (|ε_n|/ε_b)ⁿ and B = (|γ|²/ε_b²)ⁿ, q(tε) = A tⁿ + B t²ⁿ, and
-    solving for the peak gives q_e = ½ (A + √(A² + 4 q_pk B)). q_e = q for a bond without shear and
-    where q ≤ q_pk; it is of degree n in the strain on every ray, so the crack band's stretch of κ_e =
-    q_e^(1/n) scales every bond's post-peak energy (docs/design.md §3). The root's argument is at least
-    q_pk² where the branch is taken, so bounding it there keeps the derivative finite at zero strain."""
+def bond_parts(eps_n, gamma, eps_t, eps_c, n):
+    """(A, B) = ((|ε_n|/ε_b)ⁿ, (|γ|²/ε_b²)ⁿ) of one bond (UFL): its exponent is q = A + B."""
     eps_b = ufl.conditional(ufl.ge(eps_n, 0.0), eps_t, eps_c)
     normal = power(abs(eps_n) / eps_b, n)
     shear = power(ufl.dot(gamma, gamma) / eps_b**2, n)   # |γ|² as a dot product: never negative
-    q = normal + shear
-    if peak is None:
-        return q
-    root = ufl.sqrt(ufl.max_value(normal**2 + 4 * peak * shear, peak**2))
-    return ufl.conditional(ufl.gt(q, peak), 0.5 * (normal + root), q)
+    return normal, shear
+
+
+def bond_exponent(eps_n, gamma, eps_t, eps_c, n):
+    """q = κ^n of one bond (UFL): the exponent of f = exp(−c q)."""
+    normal, shear = bond_parts(eps_n, gamma, eps_t, eps_c, n)
+    return normal + shear
 
 
 def peak_exponent(c, n):
@@ -141,43 +135,68 @@ def separation_integrals(c: float, n: float) -> tuple[float, float]:
     return pre, total - pre
 
 
-def bond_integrity(q, c, n, stretch=None):
-    """f = exp(−c q), q = κⁿ (UFL); with a crack-band `stretch` β (≥ 1) the branch past the bond peak
-    κ_pk is stretched along the strain, the bond force k ε_b κ f unchanged up to κ_pk:
+def band_integrity(normal, shear, c, n, stretch):
+    """The crack band's integrity f̃ of one bond at the current strain (UFL; `bond_parts` A, B, the
+    stretch β > 0 of the cell), docs/design.md §3. On the ray ε → tε the exponent is A tⁿ + B t²ⁿ and
+    the bond's force along it, ∝ t f, peaks where A tⁿ + 2 B t²ⁿ = q_pk = 1/(c n); the current strain
+    (t = 1) is past that ray peak when A + 2B > q_pk, and the peak lies at t_p with
+    t_pⁿ = 2 q_pk / (A + √(A² + 8 q_pk B)). Past it the strain is mapped back along the ray,
 
-        f̃(κ) = (κ̃/κ) exp(−c κ̃ⁿ),   κ̃ = κ_pk + (κ − κ_pk)/β   for κ > κ_pk,
+        f̃ = ρ exp(−c (ρⁿ A + ρ²ⁿ B)),   ρ = t_p + (1 − t_p)/β,
 
-    so the bond's energy to separation is k ε_b² (w_pre + β w_post) (`separation_integrals`). κ is taken
-    from max(q, q_pk)^(1/n) there, whose derivative stays finite where q = 0."""
-    f = ufl.exp(-c * q)
+    the paper's f at the strain ρε times ρ: the ray force at t is the paper's at t_p + (t − t_p)/β, so
+    the bond's work past its ray peak is β times the paper's, on every ray, and f̃ is C¹ at the peak
+    (the ray force is stationary there on both sides). Before it f̃ = exp(−c q). For a bond without
+    shear (B = 0), t_p = κ_pk/κ. The root's argument is at least q_pk² where the branch is taken, so
+    bounding it there keeps the derivative finite at zero strain."""
+    q_pk = peak_exponent(c, n)
+    root = ufl.sqrt(ufl.max_value(normal**2 + 8 * q_pk * shear, q_pk**2))
+    t_peak = (2 * q_pk / (normal + root)) ** (1.0 / n)
+    rho = t_peak + (1 - t_peak) / stretch
+    rho_n = power(rho, n)
+    stretched = rho * ufl.exp(-c * (rho_n * normal + rho_n**2 * shear))
+    return ufl.conditional(ufl.gt(normal + 2 * shear, q_pk), stretched, ufl.exp(-c * (normal + shear)))
+
+
+def _integrity(eps_n, gamma, eps_t, eps_c, c, n, history=None, loading_ties=False, stretch=None):
+    """f of one bond with its history (UFL; docs/design.md §3). The paper's law: f = exp(−c max(q, q_max))
+    with the history κ_max = q_max^(1/n). With a crack band the history is the bond's damage
+    d_max = 1 − f_min, and f = 1 − max(1 − f̃, d_max). Ties go to the history (the secant at a committed
+    state) or, with loading_ties, to continued loading."""
+    normal, shear = bond_parts(eps_n, gamma, eps_t, eps_c, n)
+
+    def worst(value, kept):
+        if kept is None:
+            return value
+        if loading_ties:
+            return ufl.conditional(ufl.ge(value, kept), value, kept)
+        return ufl.max_value(value, kept)
+
     if stretch is None:
-        return f
-    q_pk = 1.0 / (c * n)
-    kappa_pk = q_pk ** (1.0 / n)
-    kappa = ufl.max_value(q, q_pk) ** (1.0 / n)
-    stretched = kappa_pk + (kappa - kappa_pk) / stretch
-    return ufl.conditional(ufl.gt(q, q_pk), stretched / kappa * ufl.exp(-c * power(stretched, n)), f)
+        return ufl.exp(-c * worst(normal + shear, None if history is None else power(history, n)))
+    return 1 - worst(1 - band_integrity(normal, shear, c, n, stretch), history)
 
 
-def bond_integrity_values(kappa: np.ndarray, c: float, n: float,
-                          stretch: np.ndarray | None = None) -> np.ndarray:
-    """`bond_integrity` in numpy, of the stretch κ (not q)."""
-    if stretch is None:
-        return np.exp(-c * kappa**n)
-    kappa_pk = peak_stretch(c, n)
-    past = kappa > kappa_pk
-    stretched = np.where(past, kappa_pk + (kappa - kappa_pk) / stretch, kappa)
-    return np.where(past, stretched / np.maximum(kappa, kappa_pk) * np.exp(-c * stretched**n),
-                    np.exp(-c * kappa**n))
-
-
-def stretches(eps, rule: SphereRule, eps_t, eps_c, n, peak=None) -> ufl.core.expr.Expr:
-    """UFL vector of κ = q^(1/n) for every direction of the rule (what the history stores); with a
-    crack band (`peak` = q_pk) the equivalent stretch κ_e (`bond_exponent`)."""
+def history_measures(eps, rule: SphereRule, eps_t, eps_c, c, n, stretch=None) -> ufl.core.expr.Expr:
+    """UFL vector, per direction of the rule, of what the history keeps the maximum of: the stretch
+    κ = q^(1/n) for the paper's law, the damage 1 − f̃ with a crack band (`band_integrity`)."""
     values = []
     for xi in rule.directions:
         eps_n, gamma = bond_kinematics(eps, xi)
-        values.append(bond_exponent(eps_n, gamma, eps_t, eps_c, n, peak) ** (1.0 / n))
+        if stretch is None:
+            values.append(bond_exponent(eps_n, gamma, eps_t, eps_c, n) ** (1.0 / n))
+        else:
+            values.append(1 - band_integrity(*bond_parts(eps_n, gamma, eps_t, eps_c, n), c, n, stretch))
+    return ufl.as_vector(values)
+
+
+def ray_peak_ratios(eps, rule: SphereRule, eps_t, eps_c, c, n) -> ufl.core.expr.Expr:
+    """UFL vector of (A + 2B)/q_pk per direction: ≥ 1 once the bond's force along the ray through the
+    strain has peaked (the crack band's onset, `band_integrity`)."""
+    values = []
+    for xi in rule.directions:
+        normal, shear = bond_parts(*bond_kinematics(eps, xi), eps_t, eps_c, n)
+        values.append((normal + 2 * shear) / peak_exponent(c, n))
     return ufl.as_vector(values)
 
 
@@ -185,18 +204,19 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
            acting=None, loading_ties: bool = False, stretch=None):
     """VMIB stress for the UFL strain `eps`.
 
-    history: UFL vector of κ_max per direction (None: reversible, f from the current strain).
+    history: UFL vector per direction of κ_max (the paper's law) or, with a crack band, of the damage
+             d_max = 1 − f_min (`history_measures`); None: reversible, f from the current strain.
     linear:  f = 1 (the linear limit, which must reproduce isotropic elasticity exactly).
     acting:  strain the bond forces act on, with f still evaluated at `eps` (default `eps`):
              stress(ε(u), acting=ε(δu)) is the secant operator, linear in δu and positive definite
              for ν < 0.25 — the robust fallback when the consistent tangent is too indefinite.
-    loading_ties: where a bond's stretch ties its history (q = q_max, every loading bond of a committed
-             state) differentiate along continued loading instead of unloading. The values are the
+    loading_ties: where a bond ties its history (every loading bond of a committed state)
+             differentiate along continued loading instead of unloading. The values are the
              same; the tangent at a committed state becomes the one of continued loading (what
              dissipation control linearises) instead of the secant (what keeps Newton from a
              homogeneous softening state on the homogeneous branch under load control).
-    stretch: UFL vector of the crack-band stretch β per direction (`bond_integrity`), or None: the
-             paper's law.
+    stretch: the crack-band stretch β of the cell (`band_integrity`; a DG0 field or a number), or None:
+             the paper's law.
     """
     k, r = bond_stiffness(E, nu)
     sigma = 0
@@ -208,19 +228,16 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
         if linear:
             sigma = sigma + float(w) * bond
             continue
-        q = bond_exponent(eps_n, gamma, eps_t, eps_c, n, None if stretch is None else peak_exponent(c, n))
-        if history is not None:
-            q_max = power(history[i], n)
-            q = ufl.conditional(ufl.ge(q, q_max), q, q_max) if loading_ties else ufl.max_value(q, q_max)
-        f = bond_integrity(q, c, n, None if stretch is None else stretch[i])
+        kept = None if history is None else history[i]
+        f = _integrity(eps_n, gamma, eps_t, eps_c, c, n, kept, loading_ties, stretch)
         sigma = sigma + float(w) * (f_min + (1 - f_min) * f) * bond
     return sigma
 
 
 def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, stretch=None):
-    """Energy density [J/m³] the bonds dissipate from their history κ_max to the trial state at `eps`:
+    """Energy density [J/m³] the bonds dissipate from their history to the trial state at `eps`:
 
-        Σ_i w_i ψ_i(ε) (f_r(κ_max,i) − f_r(max(κ_i, κ_max,i))),   ψ = ½ (k ε_n² + r |γ|²),
+        Σ_i w_i ψ_i(ε) (f_r,i(history) − f_r,i(trial)),   ψ = ½ (k ε_n² + r |γ|²),
 
     the energy a bond's integrity drop releases, with ψ at the end of the step (for a monotonic step
     an upper bound of ∫ ψ (−df)). Zero where no bond passes its history."""
@@ -228,32 +245,29 @@ def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, his
     total = 0
     for i, (xi, w) in enumerate(zip(rule.directions, rule.weights, strict=True)):
         eps_n, gamma = bond_kinematics(eps, xi)
-        q_old = power(history[i], n)
-        peak = None if stretch is None else peak_exponent(c, n)
-        q = ufl.max_value(bond_exponent(eps_n, gamma, eps_t, eps_c, n, peak), q_old)
+        old = ufl.exp(-c * power(history[i], n)) if stretch is None else 1 - history[i]
+        new = _integrity(eps_n, gamma, eps_t, eps_c, c, n, history[i], stretch=stretch)
         psi = 0.5 * (k * eps_n**2 + r * ufl.dot(gamma, gamma))
-        beta = None if stretch is None else stretch[i]
-        drop = bond_integrity(q_old, c, n, beta) - bond_integrity(q, c, n, beta)
-        total = total + float(w) * psi * (1 - f_min) * drop
+        total = total + float(w) * psi * (1 - f_min) * (old - new)
     return total
 
 
-def integrity(kappa_max: np.ndarray, rule: SphereRule, c: float, n: float,
-              stretch: np.ndarray | None = None) -> np.ndarray:
-    """Weighted fraction of intact bonds Σ w f(κ_max) / 4π per cell (1 intact, 0 fully broken)."""
-    return bond_integrity_values(kappa_max, c, n, stretch) @ rule.weights / (4 * math.pi)
+def integrity(history: np.ndarray, rule: SphereRule, c: float, n: float, band: bool = False) -> np.ndarray:
+    """Weighted fraction of intact bonds Σ w f / 4π per cell (1 intact, 0 fully broken), of the history
+    κ_max (f = exp(−c κⁿ)) or, with a crack band, d_max (f = 1 − d)."""
+    f = 1.0 - history if band else np.exp(-c * history**n)
+    return f @ rule.weights / (4 * math.pi)
 
 
-def crack_band_stretch(fracture_energy: float, extent: np.ndarray, E: float, nu: float, eps_t: np.ndarray,
+def crack_band_stretch(fracture_energy: float, width: np.ndarray, E: float, nu: float, eps_t: np.ndarray,
                        c: float, n: float) -> np.ndarray:
-    """The stretch β of each bond whose cell is `extent` [m] across along the bond's direction:
-    under equal triaxial tension every bond stretches alike and a unit volume dissipates
-    Σ_i w_i k ε_t² (w_pre + β w_post) = 4π k ε_t² (w_pre + β w_post) to full separation; β makes that
-    G_f / h (the crack band of Bažant & Oh: a band one cell wide dissipates G_f per unit crack area),
-    h the cell's extent along the bond, the width of a band the bond's crack would open across."""
+    """The stretch β of the bonds of a cell `width` [m] across its crack: under equal triaxial tension
+    every bond stretches alike and a unit volume dissipates Σ_i w_i k ε_t² (w_pre + β w_post) =
+    4π k ε_t² (w_pre + β w_post) to full separation; β makes that G_f / h (the crack band of Bažant & Oh:
+    a band one cell wide dissipates G_f per unit crack area; h from `materials.crack_band`)."""
     k, _ = bond_stiffness(E, nu)
     pre, post = separation_integrals(c, n)
-    return (fracture_energy / (4 * math.pi * k * eps_t**2 * extent) - pre) / post
+    return (fracture_energy / (4 * math.pi * k * eps_t**2 * width) - pre) / post
 
 
 def separation_energy(E: float, nu: float, eps_t: float, c: float, n: float, part: str = "all") -> float:
@@ -279,10 +293,12 @@ class VMIB:
     this value: 0.01 (default) a fully softened bond; exp(−1/n) ≈ 0.78 the bond's peak, so the crack
     takes over before the cell softens (more robust where softening cells make Newton stall).
     fracture_energy: G_f [J/m²] of the crack band (None: the paper's law, unchanged): each bond's branch
-    past its peak is stretched (`bond_integrity`) so that a cell dissipates G_f / h to full separation
-    under equal triaxial tension, h the cell's extent along the bond (`crack_band_stretch`); β < 1
-    steepens it. A mesh with a cell too coarse for G_f (G_f / h at or below the energy the bond
-    dissipates before its peak, which no stretch changes) is refused when the law is built.
+    past its peak is stretched (`bond_integrity`, in the bond's equivalent stretch) so that a cell
+    dissipates G_f / h_e to full separation under equal triaxial tension, h_e the cell's extent along
+    its opening direction (`materials.crack_band`: followed until the cell's first bond peaks, then
+    frozen; without the history, irreversible=False, the cell's width); β < 1 steepens it. A mesh with a
+    cell too thick for G_f in every direction (G_f / width at or below the energy its bonds dissipate
+    before their peak, which no stretch changes) is refused when the law is built.
     assembly: one of ASSEMBLIES (docs/vmib_assembly.md measures both).
     """
 
@@ -333,14 +349,15 @@ class VMIB:
             centroids = compat.cell_vertex_coordinates(domain).mean(axis=1)
             scale.x.array[:] = np.where(self.weak_zone(centroids.T), self.weak_factor, 1.0)
             k["eps_t"], k["eps_c"] = k["eps_t"] * scale, k["eps_c"] * scale
-        history = stretch = self.stretch = None
+        history = stretch = self.band = None
         if self.fracture_energy is not None:
-            self.stretch = self._crack_band(domain, scale.x.array if self.weak_zone is not None else 1.0)
-            stretch = self.stretch
+            self.band = self._crack_band(domain, scale.x.array if self.weak_zone is not None else 1.0)
+            stretch = self.band.stretch
         if self.irreversible:
             space = compat.dg0_space(domain, (self.rule.num_directions,))
-            self.kappa_max = fem.Function(space, name="bond_stretch_max")
-            history = self.kappa_max
+            name = "bond_stretch_max" if self.band is None else "bond_damage_max"
+            self.bond_history = fem.Function(space, name=name)
+            history = self.bond_history
 
         def law(strain, **options):
             return stress(strain, self.rule, **k, history=history, stretch=stretch, **options)
@@ -365,131 +382,165 @@ class VMIB:
                         dissipation=dissipation(eps, self.rule, **k, history=history, stretch=stretch),
                         parameters=self.summary(), cell_stress=cell_stress)
 
-    def _crack_band(self, domain, strength_scale) -> fem.Function:
-        """The DG0 field of the crack-band stretch β per cell and direction (collective); refuses a mesh
-        with a cell too coarse for the fracture energy (β ≤ 0 somewhere)."""
+    def _crack_band(self, domain, strength_scale) -> CrackBand:
+        """The crack band of `domain` (collective): β per cell from its width across its opening and
+        its strength scale; refuses a mesh with a cell too thick for the fracture energy."""
         p = self.params
-        vertices = compat.cell_vertex_coordinates(domain)
-        along = vertices @ self.rule.directions.T                       # (cells, 4, m)
-        extent = along.max(axis=1) - along.min(axis=1)
-        eps_t = p.eps_t * np.asarray(strength_scale, dtype=float).reshape(-1, 1)
-        beta = crack_band_stretch(self.fracture_energy, extent, p.E, p.nu, eps_t, p.c, p.n)
-        n = compat.owned_cells(domain)
-        lowest = domain.comm.allreduce(float(beta[:n].min()) if n else math.inf, op=MPI.MIN)
-        if not lowest > 0.0:
-            coarsest = domain.comm.allreduce(float(extent[:n].max()) if n else 0.0, op=MPI.MAX)
-            strongest = p.eps_t * float(np.max(strength_scale))     # the most pre-peak energy
-            largest = self.fracture_energy / separation_energy(p.E, p.nu, strongest, p.c, p.n, part="pre")
-            raise ParameterError(f"fracture-energy = {self.fracture_energy:g} J/m²: only cells under "
-                                 f"{largest:.4g} m across can dissipate it (a larger one dissipates more "
-                                 f"before its bonds peak); the coarsest cell is {coarsest:.4g} m across: "
-                                 "refine the mesh or raise the fracture energy")
-        space = compat.dg0_space(domain, (self.rule.num_directions,))
-        field = fem.Function(space, name="crack_band_stretch")
-        field.x.array[:] = beta.reshape(-1)
-        return field
+        num_cells = len(compat.cell_vertex_coordinates(domain))
+        eps_t = p.eps_t * np.broadcast_to(np.asarray(strength_scale, dtype=float), (num_cells,))
+
+        def stretch_of(width: np.ndarray, cells: np.ndarray) -> np.ndarray:
+            return crack_band_stretch(self.fracture_energy, width, p.E, p.nu, eps_t[cells], p.c, p.n)
+
+        def pre_density(scale: float) -> float:
+            return separation_energy(p.E, p.nu, p.eps_t * scale, p.c, p.n, part="pre")
+
+        return CrackBand(domain, self.fracture_energy, stretch_of, strength_scale, pre_density)
 
 
 class BondHistory:
-    """Step hooks of the VMIB law: bound the bonds newly past the peak, then keep κ_max per direction.
-    Stateful: κ_max (one row of directions per cell)."""
+    """Step hooks of the VMIB law: bound the bonds newly past the peak, then keep the bonds' history.
+
+    The history is the maximum per direction of `history_measures`: the stretch κ for the paper's law
+    (a bond is past its peak at κ ≥ κ_pk), the damage 1 − f̃ with a crack band (a bond is past its peak
+    once its ray force has peaked, `ray_peak_ratios` ≥ 1). Stateful: the history (one row of directions
+    per cell) and, with a crack band, which cells have a bond past its peak and the band widths."""
 
     key = "law"
 
     def __init__(self, law: VMIB, domain, eps):
         self.law = law
         self.comm = domain.comm
-        space = law.kappa_max.function_space
+        space = law.bond_history.function_space
         self.m = law.rule.num_directions
         self.n_owned = compat.owned_cells(domain)
         self.trial = fem.Function(space)
         self.integrity = fem.Function(compat.dg0_space(domain), name="bond_integrity")
         k = law.const
-        peak = None if law.stretch is None else peak_exponent(k["c"], k["n"])
-        self.expr = compat.expression(stretches(eps, law.rule, k["eps_t"], k["eps_c"], k["n"], peak), space)
+        band = law.band
+        self.expr = compat.expression(history_measures(eps, law.rule, k["eps_t"], k["eps_c"], k["c"], k["n"],
+                                                       None if band is None else band.stretch), space)
+        c, n = law.params.c, law.params.n
+        if band is None:
+            self.broken = (np.log(1e12) / c) ** (1 / n)           # κ at which f = 1e-12
+            self.cut_level = (-np.log(law.cut_integrity) / c) ** (1 / n)
+            return
+        self.broken, self.cut_level = 1.0 - 1e-12, 1.0 - law.cut_integrity
+        self.ratios = fem.Function(space)
+        self.ratio_expr = compat.expression(ray_peak_ratios(eps, law.rule, k["eps_t"], k["eps_c"], k["c"],
+                                                            k["n"]), space)
+        self.peaked = np.zeros(len(self.integrity.x.array), dtype=bool)
+        self.strain = fem.Function(compat.dg0_space(domain, (3, 3)))
+        self.strain_expr = compat.expression(eps, self.strain.function_space)
+        self.clamped = 0
 
     @property
     def peak(self) -> float:
         return peak_stretch(self.law.params.c, self.law.params.n)
 
+    @property
+    def history(self) -> np.ndarray:
+        """The committed history, one row of directions per local cell (a view)."""
+        return self.law.bond_history.x.array.reshape(-1, self.m)
+
     def _trial(self) -> np.ndarray:
         self.trial.interpolate(self.expr)
         return self.trial.x.array.reshape(-1, self.m)
 
+    def _trial_past(self, trial: np.ndarray) -> np.ndarray:
+        """Per local cell and direction: is the trial state (`trial`, its history measures) past the
+        bond's peak?"""
+        if self.law.band is None:
+            return trial >= self.peak
+        self.ratios.interpolate(self.ratio_expr)
+        return self.ratios.x.array.reshape(-1, self.m) >= 1.0
+
+    def _committed_past(self) -> np.ndarray:
+        """Per local cell: has a bond of the committed state passed its peak?"""
+        if self.law.band is None:
+            return self.history.max(axis=1) >= self.peak
+        return self.peaked
+
     def newly_past_peak(self) -> int:
         """Owned cells (global count) whose worst bond passes the peak in the current trial state."""
-        trial = self._trial()[: self.n_owned].max(axis=1)
-        committed = self.law.kappa_max.x.array.reshape(-1, self.m)[: self.n_owned].max(axis=1)
-        return int(self.comm.allreduce(int(np.count_nonzero((trial >= self.peak) & (committed < self.peak)))))
+        fresh = self._trial_past(self._trial()).any(axis=1) & ~self._committed_past()
+        return int(self.comm.allreduce(int(np.count_nonzero(fresh[: self.n_owned]))))
 
     def accept(self) -> tuple[bool, str]:
         return within_limit(self.newly_past_peak, self.law.max_new_broken, "newly past the bond peak",
                             "max_new_broken")
 
     def commit(self) -> None:
-        kmax = self.law.kappa_max.x.array
-        np.maximum(kmax, self._trial().reshape(-1), out=kmax)
+        history = self.law.bond_history.x.array
+        trial = self._trial()
+        if self.law.band is not None:
+            self.peaked |= self._trial_past(trial).any(axis=1)
+        np.maximum(history, trial.reshape(-1), out=history)
+        if self.law.band is not None:
+            self._follow_opening()
         self.update_integrity()
 
-    @property
-    def _stretch(self) -> np.ndarray | None:
-        return None if self.law.stretch is None else self.law.stretch.x.array.reshape(-1, self.m)
+    def _follow_opening(self) -> None:
+        """Move the crack band of the cells whose bonds are all before their peak to the committed
+        strain's opening; warn when more cells soften with the clamped stretch."""
+        self.strain.interpolate(self.strain_expr)
+        self.law.band.update(self.strain.x.array.reshape(-1, 3, 3), self.peaked)
+        clamped = self.law.band.clamped_softened(self.peaked)
+        if clamped > self.clamped and self.comm.rank == 0:
+            print(f"warning: {clamped} softening cells are thicker across their opening than "
+                  f"fracture-energy = {self.law.fracture_energy:g} J/m² allows: they soften with the least "
+                  f"stretch, {BETA_MIN}, and dissipate more than G_f (docs/design.md §3)", flush=True)
+        self.clamped = clamped
 
     def update_integrity(self) -> None:
-        """Refresh the DG0 output field Σ w f(κ_max)/4π (1 intact, 0 broken)."""
+        """Refresh the DG0 output field Σ w f/4π (1 intact, 0 broken)."""
         c, n = self.law.params.c, self.law.params.n
-        kappa_max = self.law.kappa_max.x.array.reshape(-1, self.m)
-        self.integrity.x.array[:] = integrity(kappa_max, self.law.rule, c, n, self._stretch)
-
-    @property
-    def broken(self) -> np.ndarray | float:
-        """κ at which f ≤ 1e-12: a bond this stretched carries nothing (per bond with a crack band)."""
-        c, n = self.law.params.c, self.law.params.n
-        kappa = (np.log(1e12) / c) ** (1 / n)
-        if self._stretch is None:
-            return kappa
-        return self.peak + self._stretch * (kappa - self.peak)
+        self.integrity.x.array[:] = integrity(self.history, self.law.rule, c, n, self.law.band is not None)
 
     def force(self) -> int:
         """Break the bonds past the peak in the worst cells of the current iterate (at most
-        max_new_broken, default 1, cells chosen globally by their worst κ, ties by original cell index)."""
-        trial = self._trial()[: self.n_owned]
-        kmax = self.law.kappa_max.x.array.reshape(-1, self.m)
-        broken = np.broadcast_to(self.broken, kmax.shape)
+        max_new_broken, default 1, cells chosen globally by their worst history measure, ties by
+        original cell index)."""
+        trial = self._trial()
+        past = self._trial_past(trial)[: self.n_owned]
+        trial = trial[: self.n_owned]
+        history = self.history
         worst = trial.max(axis=1)
-        intact = (kmax[: self.n_owned] < broken[: self.n_owned]).all(axis=1)
-        candidates = np.flatnonzero((worst >= self.peak) & intact)
+        intact = (history[: self.n_owned] < self.broken).all(axis=1)
+        candidates = np.flatnonzero(past.any(axis=1) & intact)
         count = max(1, self.law.max_new_broken or 1)
         keys = compat.original_cell_index(self.law.domain)[candidates]
         offers = self.comm.allgather(list(zip(worst[candidates].tolist(), keys.tolist(), strict=True)))
         chosen = {key for _, key in _rank_with_ties([o for rank in offers for o in rank])[:count]}
         mine = candidates[np.isin(keys, list(chosen))]
         # the bonds of the chosen cells past the peak
-        kmax[mine] = np.where(trial[mine] >= self.peak, broken[mine], kmax[mine])
-        self.law.kappa_max.x.scatter_forward()
+        history[mine] = np.where(past[mine], self.broken, history[mine])
+        self.law.bond_history.x.scatter_forward()
+        if self.law.band is not None:
+            self.peaked[mine] = True
         self.update_integrity()
         return len(chosen)
 
     def cut_candidates(self) -> tuple[np.ndarray, None]:
         """Owned cells whose worst bond has softened to the law's cut_integrity (f ≤ f_cut), for the
         EPM to cut (normals: None, i.e. along the most tensile principal strain)."""
-        c, n = self.law.params.c, self.law.params.n
-        kmax = self.law.kappa_max.x.array.reshape(-1, self.m)[: self.n_owned]
-        if self._stretch is not None:
-            f = bond_integrity_values(kmax, c, n, self._stretch[: self.n_owned])
-            return np.flatnonzero(f.min(axis=1) <= self.law.cut_integrity), None
-        kappa_cut = (-np.log(self.law.cut_integrity) / c) ** (1 / n)
-        return np.flatnonzero(kmax.max(axis=1) >= kappa_cut), None
+        return np.flatnonzero(self.history[: self.n_owned].max(axis=1) >= self.cut_level), None
 
     def post_step(self) -> int:
         return 0
 
     def state(self) -> State:
-        return State(cells={"kappa_max": self.law.kappa_max.x.array.reshape(-1, self.m)})
+        cells = {"bond_history": self.history}
+        if self.law.band is not None:
+            cells |= {"peaked": self.peaked.astype(np.int8)} | self.law.band.state()
+        return State(cells=cells)
 
     def restore_state(self, state: State) -> None:
-        self.law.kappa_max.x.array[:] = state.cells["kappa_max"].reshape(-1)
-        self.law.kappa_max.x.scatter_forward()
+        self.law.bond_history.x.array[:] = state.cells["bond_history"].reshape(-1)
+        self.law.bond_history.x.scatter_forward()
+        if self.law.band is not None:
+            self.peaked[:] = state.cells["peaked"].reshape(-1) > 0
+            self.law.band.restore(state.cells)
         self.update_integrity()
 
 
