@@ -293,10 +293,11 @@ class VMIB:
     this value: 0.01 (default) a fully softened bond; exp(−1/n) ≈ 0.78 the bond's peak, so the crack
     takes over before the cell softens (more robust where softening cells make Newton stall).
     fracture_energy: G_f [J/m²] of the crack band (None: the paper's law, unchanged): each bond's branch
-    past its peak is stretched (`bond_integrity`, in the bond's equivalent stretch) so that a cell
-    dissipates G_f / h_e to full separation under equal triaxial tension, h_e the cell's extent along
-    its opening direction (`materials.crack_band`: followed until the cell's first bond peaks, then
-    frozen; without the history, irreversible=False, the cell's width); β < 1 steepens it. A mesh with a
+    past its ray peak is stretched along its ray (`band_integrity`; the history is then the bonds'
+    damage) so that a cell dissipates G_f / h_e to full separation under equal triaxial tension, h_e
+    the cell's extent along its opening direction (`materials.crack_band`: followed until the cell's
+    first bond peaks, then frozen; without the history, irreversible=False, the cell's width); β < 1
+    steepens it. A mesh with a
     cell too thick for G_f in every direction (G_f / width at or below the energy its bonds dissipate
     before their peak, which no stretch changes) is refused when the law is built.
     assembly: one of ASSEMBLIES (docs/vmib_assembly.md measures both).
