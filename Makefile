@@ -69,6 +69,7 @@ bench: env
 	$(FX) python3 bench/hydraulic_controls.py
 	$(FX) python3 bench/path_following.py
 	$(FX) python3 bench/mesh_objectivity.py
+	$(FX) python3 bench/crack_band_peaks.py
 	$(FX) python3 bench/fault_plane.py
 	$(FX) python3 bench/cylinder_meshes.py
 	$(FX) python3 bench/linear_solvers.py
