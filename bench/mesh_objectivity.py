@@ -7,7 +7,7 @@
 Two scenes, each on three meshes whose cells halve, run to separation under dissipation control on 2
 ranks, with the paper's law and with a fracture energy G_f:
 
-- the bar with a weak layer (cases/weak_layer_bar.py, 10, 20 and 40 layers; the layer is one cell, one
+- the bar with a weak layer (cases/weak_layer_bar.py, 10, 20, 40 and 80 layers; the layer is one cell, one
   cell across the section: refining the section too lets the homogeneous layer localise, and which
   cells it picks is then decided by round-off, so serial and 2-rank runs part, see docs/design.md §3):
   the energy per unit section the whole bar dissipated, less the closed-form share of the rest (what it
@@ -37,7 +37,7 @@ from case_runs import ROOT, history
 sys.path.insert(0, str(ROOT))
 
 SCENES = ("bar", "demo")
-BAR_LAYERS = (10, 20, 40)
+BAR_LAYERS = (10, 20, 40, 80)      # h halved three times: the spread is given over each three in a row
 BAR_ENERGY = 400.0                  # J/m²: every bar mesh accepts it (docs/design.md §3)
 DEMO_NODES = ((5, 5, 9), (6, 6, 11), (7, 7, 13))
 DEMO_ENERGY = 100.0                 # J/m²: three times what the paper's law dissipates at the default mesh
@@ -159,10 +159,15 @@ def render(results: dict, docs: Path) -> None:
                      f"{r['end']} | {1e-3 * r['peak_force']:.4g} | {r['dissipation_per_area']:.4g} | "
                      f"{r['rest_per_area']:.4g} | {r['layer_per_area']:.4g} | {r['layer_closed_form']:.4g} |")
     for energy in (None, BAR_ENERGY):
-        rows = [r for r in results["bar"] if r["fracture_energy"] == energy]
-        lines.append(f"\nSpread over the meshes, {'paper' if energy is None else 'G_f'}: layer energy per "
-                     f"crack area {100 * spread(r['layer_per_area'] for r in rows):.1f} %, peak force "
-                     f"{100 * spread(r['peak_force'] for r in rows):.2f} %.")
+        rows = sorted((r for r in results["bar"] if r["fracture_energy"] == energy),
+                      key=lambda r: r["layers"])
+        for first in range(max(len(rows) - 2, 1)):
+            three = rows[first:first + 3]
+            lines.append(f"\nSpread over {', '.join(str(r['layers']) for r in three)} layers, "
+                         f"{'paper' if energy is None else 'G_f'}: layer energy per crack area "
+                         f"{100 * spread(r['layer_per_area'] for r in three):.1f} % (closed form "
+                         f"{100 * spread(r['layer_closed_form'] for r in three):.1f} %), peak force "
+                         f"{100 * spread(r['peak_force'] for r in three):.2f} %.")
     lines += ["", "## Notched demo block", "",
               "| nodes | h [m] | G_f [J/m²] | steps | end | peak force [kN] | dissipated [J] | crack grown "
               "[m²] | per crack area [J/m²] |", "|---|---:|---:|---:|---|---:|---:|---:|---:|"]
