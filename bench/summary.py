@@ -99,10 +99,36 @@ def run_measure(ranks: int) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+HYDRAULIC_PAPER_STEPS = 142     # the paper's
+
+
+def hydraulic_paper() -> dict | None:
+    """`hydraulic_paper_wall_s` from bench/results/hydraulic_paper.json (bench/hydraulic_paper.py), or
+    None where it has not been run: the run's wall time if it completed, else an extrapolated lower
+    bound, its pre-growth cost per step × the paper's 142 steps."""
+    path = RESULTS / "hydraulic_paper.json"
+    if not path.exists():
+        return None
+    run = json.loads(path.read_text())
+    if run["completed"]:
+        return {"wall_s": run["wall_s"], "extrapolated": False, "basis": "the whole run, 2 ranks"}
+    return {"wall_s": run["pre_growth_s_per_step"] * HYDRAULIC_PAPER_STEPS, "extrapolated": True,
+            "basis": f"lower bound: the run's mean step before the first growth × {HYDRAULIC_PAPER_STEPS} "
+                     f"steps; the run reached step {run['steps']} in {run['wall_s']:.0f} s and stopped at "
+                     "the breakdown (volume control, 2 ranks)"}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     p.add_argument("--measure-step", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--known", action="store_true",
+                   help="refresh only the figures read from other benchmarks' results in summary.json")
     args = p.parse_args()
+    if args.known:
+        summary = json.loads((RESULTS / "summary.json").read_text())
+        summary["hydraulic_paper_wall_s"] = hydraulic_paper()
+        (RESULTS / "summary.json").write_text(json.dumps(summary, indent=1))
+        return
     if args.measure_step:
         figures = measure_step()
         from mpi4py import MPI
@@ -124,7 +150,7 @@ def main() -> None:
         "paper_case_wall_s": {"two_horizontal_cracks": {
             "wall_s": two["solves"][lag]["wall_s"] * PAPER_STEPS, "extrapolated": True,
             "basis": f"lower bound: the pre-peak step on 2 ranks × the paper's {PAPER_STEPS} steps"}},
-        "hydraulic_paper_wall_s": None,
+        "hydraulic_paper_wall_s": hydraulic_paper(),
         "measured": {"1_rank": one, "2_ranks": two, "jacobian_rule": default["name"]},
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
