@@ -101,6 +101,8 @@ class Scene:
             self.volume_control = VolumeControl(self.newton, self.epm.pressure, volume, injected_volume)
             self.solver = self.volume_control
             hooks.append(self.volume_control)
+        # the load solver's unknowns are u alone (volume control adds the pressure, not extrapolated)
+        self.predictable = self.volume_control is None
         self.path: PathControl | None = None
         self.events: Events | None = self.material.events if driven else None
         if driven:

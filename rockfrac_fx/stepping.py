@@ -4,8 +4,10 @@ and the post-step loop of the element partition method.
 A step, in named phases:
 
 1. **advance** — set the step's target and solve: under load control the load fraction λ₀ + Δλ
-   (the `Problem`'s `solver`), under dissipation control the energy Δτ dissipated in the step, with λ
-   an unknown (the `Problem`'s `path`, rockfrac_fx.path); then ask the hooks whether the state is
+   (the `Problem`'s `solver`, from the displacement extrapolated along the last step where that was a
+   load step that changed nothing: the predictor), under dissipation control the energy Δτ dissipated
+   in the step, with λ an unknown (the `Problem`'s `path`, rockfrac_fx.path); then ask the hooks
+   whether the state is
    acceptable (e.g. not too many bonds broken at once);
 2. **settle** — commit the history, let the post-step routine change the discretisation (cut cells)
    and re-solve under the same control until nothing changes;
@@ -39,6 +41,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
+import numpy as np
 from dolfinx import fem
 
 from rockfrac_fx.solver import Solver, SolveResult
@@ -140,6 +143,8 @@ class Problem(Protocol):
     path: PathControl | None            # dissipation control, where displacements are driven
     events: Events | None               # event control of a staggered law (None: the law has none)
     stateful: list[Stateful]            # what a step rollback restores
+    predictable: bool                   # the load solver's unknowns are u alone: a load step may start
+    #                                     from u extrapolated along the last one (the predictor)
 
     def set_load(self, fraction: float) -> None: ...
 
@@ -166,6 +171,8 @@ class StepperOptions:
     cutback: float = 0.5             # factor applied to the step after a failure
     growth: float = 1.5              # factor applied after an easy load step
     easy_iterations: int = 4         # Newton iterations at or below which a load step counts as easy
+    predictor: bool = True           # start a load step's Newton from u extrapolated along the last
+    #                                  step (where that was a load step that changed nothing)
     max_post_step_passes: int = 10   # bound on re-solves at one load after cutting cells
     accept_at_min_step: bool = True  # at min_step, accept a state `accept` rejects (flagged unstable)
     max_forced_breaks: int = 20      # at min_step, passes of explicit breaking of critical cells
@@ -306,13 +313,19 @@ class LoadStepper:
         self.last_dissipation = 0.0           # of the last step [J]
         self.peak_force = 0.0                 # largest |a| of the work pair so far
         self.last_result: SolveResult | None = None
+        self.direction: np.ndarray | None = None   # the predictor: u's change over the last step ...
+        self.direction_step = 0.0                  # ... and that step's Δλ
 
     # Stateful -----------------------------------------------------------------------------------
     def state(self) -> State:
-        return State(values={"fraction": self.fraction, "step": self.step, "increment": self.increment,
+        u = self.problem.u
+        direction = np.zeros_like(u.x.array) if self.direction is None else self.direction
+        return State(nodes={"predictor": direction.reshape(-1, u.function_space.dofmap.index_map_bs)},
+                     values={"fraction": self.fraction, "step": self.step, "increment": self.increment,
                              "mode": self.mode, "amount": self.amount, "first_amount": self.first_amount,
                              "dissipated": self.dissipated, "last_dissipation": self.last_dissipation,
-                             "peak_force": self.peak_force})
+                             "peak_force": self.peak_force,
+                             "predictor_step": self.direction_step if self.direction is not None else None})
 
     def restore_state(self, state: State) -> None:
         v = state.values
@@ -320,6 +333,26 @@ class LoadStepper:
         self.mode, self.amount, self.first_amount = v["mode"], v["amount"], v["first_amount"]
         self.dissipated, self.peak_force = float(v["dissipated"]), float(v["peak_force"])
         self.last_dissipation = float(v["last_dissipation"])
+        self.direction = None
+        if v["predictor_step"] is not None:
+            self.direction = state.nodes["predictor"].reshape(-1).copy()
+            self.direction_step = float(v["predictor_step"])
+
+    # the predictor ------------------------------------------------------------------------------
+    def _predict(self, size: float) -> None:
+        """Before a load step of Δλ = `size` from the committed u: u ← u + (size/Δλ_last) Δu_last, the
+        displacement extrapolated along the last step (its Dirichlet values are the target's: they are
+        linear in λ). Newton then starts at second order in Δλ from the solution instead of at first."""
+        if self.options.predictor and self.problem.predictable and self.direction is not None:
+            self.problem.u.x.array[:] += (size / self.direction_step) * self.direction
+
+    def _remember(self, step: _Step, start: np.ndarray, increment: float) -> None:
+        """After a converged step from the displacement `start`: its change is the next predictor if it
+        was a load step (no event, nothing changed by its settle, not forced) of positive Δλ."""
+        self.direction = None
+        if step.mode == LOAD and not step.unstable and step.out.changes == 0 and increment > 0.0:
+            self.direction = self.problem.u.x.array - start
+            self.direction_step = increment
 
     # phases ---------------------------------------------------------------------------------------
     def _solve(self, solver: Solver, max_iterations: int | None = None, secant: bool = False) -> _Outcome:
@@ -350,6 +383,7 @@ class LoadStepper:
                                               "found a far state on the path (e.g. full separation)")
         else:
             p.set_load(self.fraction + size)
+            self._predict(size)
             out = self._solve(p.solver)
             scale = p.events.scale() if out.ok and self._events() is not None else math.inf
             if scale < 1.0 - o.event_tolerance:
@@ -658,6 +692,7 @@ class LoadStepper:
                 break
             t_step = time.perf_counter()
             lam0 = self.fraction
+            start = self.problem.u.x.array.copy()
             step = self._step(pair)
             if isinstance(step, str):
                 report.failure = step
@@ -687,6 +722,7 @@ class LoadStepper:
                                 dissipation_total=self.dissipated if new is not None else math.nan,
                                 wall_s=time.perf_counter() - t_step, note="; ".join(out.notes))
             report.records.append(record)
+            self._remember(step, start, increment)
             self._adapt(step, increment, work)
             if self.on_step is not None:
                 self.on_step(record)

@@ -499,19 +499,40 @@ def test_tiny_load_step_solves(comm, scale):
     """VMIB bar, three steps of 1e-6 × the default increment (load fraction 2.5e-8 each, strain ~1e-8
     ε_t; the stress tier: 1e-10 ×): each Newton solve converges without cut-back although the forces are
     1e-7 (1e-11) of the usual ones (the absolute tolerance follows the problem's force scale), and the
-    reaction is E·A·ε to 1e-9 (the bond law is linear to 1e-30 there; 1e-9 is the Newton tolerance)."""
+    reaction is E·A·ε to 1e-9 (the bond law is linear to 1e-30 there; 1e-9 is the Newton tolerance).
+    Without the predictor, so that every step's Newton runs (`test_predictor_is_exact_on_a_linear_path`:
+    with it, steps after the first start at the solution)."""
     step = scale * DEFAULT_STEP
     domain = box_mesh(comm, (0.5, 0.5, 1.0), (2, 2, 6))
     law = vmib.VMIB(VMIB_PARAMS, get_rule("lebedev-14"))
     total = 3 * VMIB_PARAMS.eps_t
     scene = Scene(domain, law, rollers(), [Displacement(Face("zmax"), 2, total)], name="vmib_tiny")
     reactions = []
-    report = LoadStepper(scene,
-                         StepperOptions(initial_step=step, max_step=step, min_step=step / 64),
+    options = StepperOptions(initial_step=step, max_step=step, min_step=step / 64, predictor=False)
+    report = LoadStepper(scene, options,
                          on_step=lambda r: reactions.append((r, scene.reactions()[0]))).run(max_steps=3)
     assert [r.step for r, _ in reactions] == [1, 2, 3] and not report.failure
     for record, reaction in reactions:
         assert record.cutbacks == 0 and record.newton_iterations >= 1
+        assert reaction == pytest.approx(E * 0.25 * record.fraction * total, rel=1e-9)
+
+
+def test_predictor_is_exact_on_a_linear_path(comm):
+    """The VMIB bar at strains of ~1e-8 ε_t, where the bond law is linear to 1e-30: the displacement
+    extrapolated along the last load step is the next step's solution, so with the predictor every step
+    after the first converges at its initial residual (0 Newton iterations; the first has no last step
+    and needs ≥ 1), and the reactions are E·A·ε to 1e-9 (the Newton tolerance), as without it."""
+    step = 1e-6 * DEFAULT_STEP
+    domain = box_mesh(comm, (0.5, 0.5, 1.0), (2, 2, 6))
+    total = 3 * VMIB_PARAMS.eps_t
+    scene = Scene(domain, vmib.VMIB(VMIB_PARAMS, get_rule("lebedev-14")), rollers(),
+                  [Displacement(Face("zmax"), 2, total)], name="vmib_predicted")
+    reactions = []
+    report = LoadStepper(scene, StepperOptions(initial_step=step, max_step=step, min_step=step / 64),
+                         on_step=lambda r: reactions.append((r, scene.reactions()[0]))).run(max_steps=4)
+    assert not report.failure and [r.newton_iterations for r, _ in reactions][0] >= 1
+    assert [r.newton_iterations for r, _ in reactions][1:] == [0, 0, 0]
+    for record, reaction in reactions:
         assert reaction == pytest.approx(E * 0.25 * record.fraction * total, rel=1e-9)
 
 

@@ -39,6 +39,7 @@ class Spring:
     fixed_fails: bool = False
     secant_converges: bool = False     # whether full-step (secant) iterations solve what Newton does not
     key: str = "spring"
+    predictable: bool = False          # its u is its load fraction: nothing to extrapolate
     u: SimpleNamespace = field(default_factory=lambda: SimpleNamespace(x=SimpleNamespace(array=np.zeros(1))))
 
     def __post_init__(self):
