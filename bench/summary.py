@@ -6,9 +6,11 @@ Measured here on paper case 1's mesh (12 × 24 × 34 nodes, 41,745 tets) with th
 (`--linear-solver auto`, the default VMIB assembly), each figure beside its baseline in the same process,
 the solves alternated over REPEATS rounds, medians (`measure_step`):
 
-- `step_vs_linear_ratio`: a converged pre-peak VMIB load step (the second, from the first's state)
-  over one linear-elastic solve (Newton on the same mesh, supports and linear solver: one assembly of
-  the tangent, the residuals, one solve), CPU times, one rank;
+- `step_vs_linear_ratio`: a converged pre-peak VMIB load step (the second, as the stepper takes it:
+  from the first step's state extrapolated along it, the predictor) over one linear-elastic solve
+  (Newton on the same mesh, supports and linear solver: one assembly of the tangent, the residuals, one
+  solve), CPU times, one rank; `step_vs_linear_ratio_unpredicted` the same step from the first step's
+  state itself;
 - `speedup_2_ranks`: that VMIB step's wall time on 1 rank over the same on 2 ranks;
 - `pc_lag_step_ratio`: that VMIB step with the preconditioner set up once per solve (`--pc-lag 1000`)
   over the same step with it set up at every Newton iteration (`--pc-lag 1`), CPU times, one rank.
@@ -69,12 +71,17 @@ def measure_step() -> dict:
         assert scene.solver.solve().converged
         scene.hooks.commit()
         start_state[key] = scene.u.x.array.copy()
-    wall = {key: [] for key in scenes}
-    cpu = {key: [] for key in scenes}
+    # (the VMIB step as the stepper takes it, from u extrapolated along the first step: 2 u₁, u₀ = 0,
+    # equal steps; the same step from u₁ as before the predictor; the elastic baseline from u₁)
+    runs = {str(lag): (scenes[lag], 2.0 * start_state[lag]) for lag in (1, ONCE_PER_SOLVE)}
+    runs |= {"unpredicted": (scenes[default], start_state[default]),
+             "linear": (scenes["linear"], start_state["linear"])}
+    wall = {key: [] for key in runs}
+    cpu = {key: [] for key in runs}
     results = {}
     for _ in range(REPEATS):
-        for key, scene in scenes.items():
-            scene.u.x.array[:] = start_state[key]
+        for key, (scene, start) in runs.items():
+            scene.u.x.array[:] = start
             scene.set_load(2 * first)
             comm.barrier()
             t0, c0 = time.perf_counter(), time.process_time()
@@ -86,7 +93,7 @@ def measure_step() -> dict:
     figures = {str(key): {"wall_s": statistics.median(wall[key]), "cpu_s": statistics.median(cpu[key]),
                           "wall_s_all": wall[key], "cpu_s_all": cpu[key],
                           "newton_iterations": results[key].iterations,
-                          "krylov_iterations": results[key].linear_iterations} for key in scenes}
+                          "krylov_iterations": results[key].linear_iterations} for key in runs}
     return {"ranks": comm.size, "dofs": any_scene.space.dofmap.index_map.size_global * 3,
             "linear_solver": any_scene.newton.linear, "default_pc_lag": default, "repeats": REPEATS,
             "solves": figures}
@@ -143,6 +150,7 @@ def main() -> None:
     per = default["speed"]["ns_per_cell_direction"]
     summary = {
         "step_vs_linear_ratio": solves[lag]["cpu_s"] / solves["linear"]["cpu_s"],
+        "step_vs_linear_ratio_unpredicted": solves["unpredicted"]["cpu_s"] / solves["linear"]["cpu_s"],
         "jacobian_ns_per_cell_direction": per["expression"],
         "jacobian_ns_per_cell_direction_form": per["form"],
         "speedup_2_ranks": solves[lag]["wall_s"] / two["solves"][lag]["wall_s"],
