@@ -297,9 +297,9 @@ class VMIB:
     damage) so that a cell dissipates G_f / h_e to full separation under equal triaxial tension, h_e
     the cell's extent along its opening direction (`materials.crack_band`: followed until the cell's
     first bond peaks, then frozen; without the history, irreversible=False, the cell's width); β < 1
-    steepens it. A mesh with a
-    cell too thick for G_f in every direction (G_f / width at or below the energy its bonds dissipate
-    before their peak, which no stretch changes) is refused when the law is built.
+    steepens it. A mesh with a cell too thick for G_f in every direction (G_f / width at or below the
+    energy its bonds dissipate before their peak, which no stretch changes) is refused when the law is
+    built.
     assembly: one of ASSEMBLIES (docs/vmib_assembly.md measures both).
     """
 
