@@ -90,6 +90,13 @@ def main() -> None:
     render(results, Path(args.docs))
 
 
+def end_of(summary: dict) -> str:
+    """How a run ended, with the steps load control forced through (their energy is a jump's)."""
+    forced = summary.get("unstable_steps") or []
+    end = summary.get("end") or "stopped"
+    return end if not forced else f"{end}, forced at {', '.join(map(str, forced))}"
+
+
 def measure_bar(layers: int, energy: float | None, rows: list[dict], summary: dict, wall: float) -> dict:
     from cases import weak_layer_bar as bar
 
@@ -99,7 +106,7 @@ def measure_bar(layers: int, energy: float | None, rows: list[dict], summary: di
     rest = ref.rest_dissipation / area
     total = float(rows[-1]["dissipation_total"]) / area if rows else float("nan")
     layer = (ref.dissipation[-1] - ref.rest_dissipation) / area
-    return {"layers": layers, "h": bar.L / layers, "fracture_energy": energy, "end": summary.get("end", ""),
+    return {"layers": layers, "h": bar.L / layers, "fracture_energy": energy, "end": end_of(summary),
             "steps": len(rows), "wall_s": wall, "peak_force": max(abs(float(r["force"])) for r in rows),
             "dissipation_per_area": total, "rest_per_area": rest, "layer_per_area": total - rest,
             "layer_closed_form": layer}
@@ -110,7 +117,7 @@ def measure_demo(nodes, energy: float | None, rows: list[dict], summary: dict, w
     grown = float(rows[-1]["crack_area"]) - area0 if rows else float("nan")
     total = float(rows[-1]["dissipation_total"]) if rows else float("nan")
     return {"nodes": list(nodes), "h": 0.2 / (nodes[2] - 1), "fracture_energy": energy,
-            "end": summary.get("end", ""), "steps": len(rows), "wall_s": wall,
+            "end": end_of(summary), "steps": len(rows), "wall_s": wall,
             "peak_force": max(abs(float(r["force"])) for r in rows) if rows else float("nan"),
             "dissipation": total, "crack_area_grown": grown,
             "dissipation_per_area": total / grown if grown > 0 else float("nan")}
@@ -192,9 +199,12 @@ def render(results: dict, docs: Path) -> None:
               "scenes are not the triaxial tension the stretch is calibrated on, so the energy per area is "
               "G_f times a path factor Π plus a term linear in h (docs/design.md §3: under uniaxial strain "
               "Π = 0.32, the bar's layer closed form above). The second part vanishes as h falls.",
-              "- A run marked other than `separated` was forced through a step (explicit breaking or a "
-              "secant jump, `unstable_steps` in its summary): its dissipated energy counts the energy a "
-              "jump released at once and is not comparable.", ""]
+              "- A run marked `forced at` went through those steps by the last resort of load control "
+              "(explicit breaking or a secant jump, `unstable_steps` in its summary): its dissipated "
+              "energy counts the energy a jump released at once and is not comparable. Which paths need "
+              "it depends on the Δτ sequence, which adapts to Newton iteration counts: the bar's sharp "
+              "snap-back at 40 layers (L/h = 40) passed cleanly before the load steps were predicted "
+              "(docs/design.md §7) and needs one forced step since.", ""]
     (docs / "mesh_objectivity.md").write_text("\n".join(lines))
 
 
