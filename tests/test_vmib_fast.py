@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from cases import weak_layer_bar as bar
@@ -104,7 +105,7 @@ def test_residual_and_tangents_equal_the_form_path(comm, variant):
         set_state(scene, wobble=0.1)
     history = fast.material.state
     past = history.peaked if variant == "crack band" else history.history >= history.peak
-    assert comm.allreduce(int(past.sum()), op=sum) > 0
+    assert comm.allreduce(int(past.sum()), op=MPI.SUM) > 0
     if variant == "partition":
         assert fast.epm.cells.count() > 0
     for loading in (False, True):
