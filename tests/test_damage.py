@@ -242,6 +242,7 @@ class OnPath:
         self.scene, self.follow, self.fraction = scene, path, 0.0
         self.u, self.solver, self.hooks, self.stateful = scene.u, scene.solver, scene.hooks, scene.stateful
         self.path = self.events = None
+        self.predictable = False        # the load follows path(fraction), not linear in the fraction
 
     def set_load(self, fraction):
         self.fraction = fraction
