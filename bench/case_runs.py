@@ -1,7 +1,9 @@
 """Run a case script as a subprocess and read its outputs (shared by the benchmark scripts)."""
 
+import argparse
 import csv
 import json
+import math
 import subprocess
 import sys
 import time
@@ -50,3 +52,31 @@ def history(out: Path) -> list[dict]:
         return []
     with open(path, newline="") as f:
         return [r for r in csv.DictReader(f) if r.get("wall_s")]
+
+
+def scenes_parser(doc: str, scenes: tuple[str, ...]) -> argparse.ArgumentParser:
+    """The command line of a benchmark that runs named scenes and renders docs from its results JSON:
+    --docs, --results, --report (re-render only) and --scenes (the others' rows kept)."""
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0], allow_abbrev=False)
+    p.add_argument("--docs", default=str(ROOT / "docs"))
+    p.add_argument("--results", default=str(ROOT / "bench" / "results"))
+    p.add_argument("--report", default=None, help="re-render the docs from this JSON, no runs")
+    p.add_argument("--scenes", default=",".join(scenes),
+                   help=f"the scenes to run (comma-separated, of {', '.join(scenes)}); the others' rows are "
+                        "kept from the results JSON")
+    return p
+
+
+def chosen_scenes(p: argparse.ArgumentParser, args: argparse.Namespace, scenes: tuple[str, ...]) -> list[str]:
+    """The --scenes list, each checked against `scenes` (a bad one: the parser's error, exit 2)."""
+    chosen = args.scenes.split(",")
+    if not set(chosen) <= set(scenes):
+        p.error(f"--scenes {args.scenes!r}: each one of {', '.join(scenes)}")
+    return chosen
+
+
+def spread(values) -> float:
+    """max/min − 1 of the finite values (nan: none)."""
+    v = [float(x) for x in values if math.isfinite(x)]
+    return max(v) / min(v) - 1 if v else float("nan")
+

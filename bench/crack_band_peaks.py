@@ -18,13 +18,12 @@ cells dissipate it, docs/design.md §3). The spread is max/min − 1 over the th
 
 from __future__ import annotations
 
-import argparse
 import json
 import tempfile
 from pathlib import Path
 
 import hydraulic_controls
-from case_runs import ROOT, history, run_case
+from case_runs import chosen_scenes, history, run_case, scenes_parser, spread
 
 SCENES = ("case1", "hydraulic")
 CASE1_MESHES = ((6, 10, 14), (8, 14, 20), (10, 18, 26))
@@ -55,11 +54,6 @@ MEASURES = {"case1": (measure_case1, CASE1_MESHES, CASE1_ENERGY),
             "hydraulic": (measure_hydraulic, hydraulic_controls.MESHES, HYDRAULIC_ENERGY)}
 
 
-def spread(values) -> float:
-    v = [x for x in values if x == x]
-    return max(v) / min(v) - 1 if v else float("nan")
-
-
 def render(results: dict, docs: Path) -> None:
     titles = {"case1": ("Case 1: two horizontal cracks in tension", "peak force [kN]", 1e-3),
               "hydraulic": ("Hydraulic fractures: breakdown pressure", "breakdown pressure [MPa]", 1e-6)}
@@ -83,21 +77,13 @@ def render(results: dict, docs: Path) -> None:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
-    p.add_argument("--docs", default=str(ROOT / "docs"))
-    p.add_argument("--results", default=str(ROOT / "bench" / "results"))
-    p.add_argument("--report", default=None, help="re-render the markdown from this JSON, no runs")
-    p.add_argument("--scenes", default=",".join(SCENES),
-                   help="the scenes to run (comma-separated, of case1, hydraulic); the others' rows are kept "
-                        "from the results JSON")
+    p = scenes_parser(__doc__, SCENES)
     args = p.parse_args()
     saved = Path(args.results) / "crack_band_peaks.json"
     if args.report is not None:
         render(json.loads(Path(args.report).read_text()), Path(args.docs))
         return
-    scenes = args.scenes.split(",")
-    if not set(scenes) <= set(SCENES):
-        p.error(f"--scenes {args.scenes!r}: each one of {', '.join(SCENES)}")
+    scenes = chosen_scenes(p, args, SCENES)
     results = json.loads(saved.read_text()) if saved.exists() else {}
     with tempfile.TemporaryDirectory() as tmp:
         for scene in scenes:

@@ -23,7 +23,6 @@ their spread (max/min − 1) over the meshes; the figure plots them against the 
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
@@ -31,8 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-from case_runs import ROOT, history
+from case_runs import ROOT, chosen_scenes, history, scenes_parser, spread
 
 sys.path.insert(0, str(ROOT))
 
@@ -51,17 +49,9 @@ def run(script: str, args: list[str], out: Path) -> tuple[list[dict], dict, floa
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
-    p.add_argument("--docs", default=str(ROOT / "docs"))
-    p.add_argument("--results", default=str(ROOT / "bench" / "results"))
-    p.add_argument("--report", default=None, help="re-render the markdown and figure from this JSON, no runs")
-    p.add_argument("--scenes", default=",".join(SCENES),
-                   help="the scenes to run (comma-separated, of bar, demo); the others' rows are kept from "
-                        "the results JSON")
+    p = scenes_parser(__doc__, SCENES)
     args = p.parse_args()
-    scenes = args.scenes.split(",")
-    if not set(scenes) <= set(SCENES):
-        p.error(f"--scenes {args.scenes!r}: each one of {', '.join(SCENES)}")
+    scenes = chosen_scenes(p, args, SCENES)
     saved = Path(args.results) / "mesh_objectivity.json"
     if args.report is not None:
         results = json.loads(Path(args.report).read_text())
@@ -121,11 +111,6 @@ def measure_demo(nodes, energy: float | None, rows: list[dict], summary: dict, w
             "peak_force": max(abs(float(r["force"])) for r in rows) if rows else float("nan"),
             "dissipation": total, "crack_area_grown": grown,
             "dissipation_per_area": total / grown if grown > 0 else float("nan")}
-
-
-def spread(values) -> float:
-    v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
-    return float(v.max() / v.min() - 1) if len(v) else float("nan")
 
 
 def render(results: dict, docs: Path) -> None:
