@@ -30,22 +30,17 @@ RUN_ARGS = ["--control", "volume", "--checkpoint-every", "10"]
 def polygons_and_steps(out: Path) -> tuple[list[np.ndarray], np.ndarray]:
     """The sections of the run's last crack file and the step that cut each: its `cut_step` cell data,
     or, in a file written without it, the first crack file whose sections include its centroid."""
-    import pyvista as pv
+    from rockfrac_fx.output import read_crack_polygons, read_crack_sections
 
     files = sorted((int(p.stem.split("_")[-1]), p) for p in (out / "cracks").glob("crack_*.vtp"))
+    polygons, steps = read_crack_polygons(files[-1][1])
+    if steps is not None:
+        return polygons, steps
     first: dict[tuple, int] = {}
-    surface = None
     for step, path in files:
-        surface = pv.read(str(path))
-        for key in map(tuple, np.round(surface.cell_centers().points, 9)):
+        for key in map(tuple, np.round(read_crack_sections(path)[0], 9)):
             first.setdefault(key, step)
-    faces, polygons, i = surface.faces, [], 0
-    while i < len(faces):
-        polygons.append(surface.points[faces[i + 1: i + 1 + faces[i]]])
-        i += faces[i] + 1
-    if "cut_step" in surface.cell_data:
-        return polygons, np.asarray(surface.cell_data["cut_step"])
-    return polygons, np.array([first[tuple(k)] for k in np.round(surface.cell_centers().points, 9)])
+    return polygons, np.array([first[tuple(k)] for k in np.round([p.mean(axis=0) for p in polygons], 9)])
 
 
 def analyse(out: Path, docs: Path) -> dict:

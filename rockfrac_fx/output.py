@@ -271,17 +271,25 @@ def render_cracks(path: Path, crack: Crack, bounds: np.ndarray, title: str) -> N
     plotter.close()
 
 
-def read_crack_sections(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Centroids (k, 3) and unit normals (k, 3) of the sections in a crack_NNNN.vtp (post-processing)."""
+def read_crack_polygons(path: str | os.PathLike) -> tuple[list[np.ndarray], np.ndarray | None]:
+    """The section polygons of a crack_NNNN.vtp (each (3 or 4, 3)) and their `cut_step`, or None in a
+    file written without it (post-processing)."""
     import pyvista as pv
 
     surface = pv.read(str(path))
-    faces, centroids, normals = surface.faces, [], []
-    i = 0
+    faces, polygons, i = surface.faces, [], 0
     while i < len(faces):
-        corners = surface.points[faces[i + 1: i + 1 + faces[i]]]
+        polygons.append(surface.points[faces[i + 1: i + 1 + faces[i]]])
+        i += faces[i] + 1
+    steps = surface.cell_data["cut_step"] if "cut_step" in surface.cell_data else None
+    return polygons, None if steps is None else np.asarray(steps)
+
+
+def read_crack_sections(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids (k, 3) and unit normals (k, 3) of the sections in a crack_NNNN.vtp (post-processing)."""
+    centroids, normals = [], []
+    for corners in read_crack_polygons(path)[0]:
         normal = np.cross(corners[1] - corners[0], corners[2] - corners[0])
         centroids.append(corners.mean(axis=0))
         normals.append(normal / np.linalg.norm(normal))
-        i += faces[i] + 1
     return np.reshape(centroids, (-1, 3)), np.reshape(normals, (-1, 3))
