@@ -14,8 +14,13 @@ ranks, with the paper's law and with a fracture energy G_f:
   dissipates before the layer peaks; with G_f its oblique bonds pass their own peaks before that and
   follow the band's branch, so the closed form is that of the band's point law too), is the layer's
   energy per unit crack area, beside the layer's closed form (the point law's, `weak_layer_bar.reference`);
-- the notched demo block (cases/demo_notched_tension.py, 5×5×9, 6×6×11 and 7×7×13 nodes): its peak
-  force and its dissipated energy over the crack area it grew.
+- the notched demo block (cases/demo_notched_tension.py, 5×5×9, 9×9×17 and 13×13×25 nodes, the notch
+  0.025 m deep: on a node plane of every mesh, so every mesh has the same notch and ligament; a notch
+  between node planes is rounded to whole cells, by up to half a cell, which moves the peak by more
+  than the law does): its peak force and, with G_f, its dissipated energy over the crack area it grew.
+  The paper's law is run only to just past its peak (`--end-force 0.9`): traced cell by cell its
+  snap-backs take ~500 steps on 7×7×13 nodes and more on finer meshes, and its energy per area is the
+  bar's story (halved with h).
 
 The table gives the peak force, the dissipated energy and the energy per crack area on each mesh and
 their spread (max/min − 1) over the meshes; the figure plots them against the cell size.
@@ -37,7 +42,8 @@ sys.path.insert(0, str(ROOT))
 SCENES = ("bar", "demo")
 BAR_LAYERS = (10, 20, 40, 80)      # h halved three times: the spread is given over each three in a row
 BAR_ENERGY = 400.0                  # J/m²: every bar mesh accepts it (docs/design.md §3)
-DEMO_NODES = ((5, 5, 9), (6, 6, 11), (7, 7, 13))
+DEMO_NODES = ((5, 5, 9), (9, 9, 17), (13, 13, 25))   # the notch on a node plane: 4, 8, 12 cells deep
+DEMO_NOTCH = 0.025                  # m
 DEMO_ENERGY = 100.0                 # J/m²: three times what the paper's law dissipates at the default mesh
 
 
@@ -69,10 +75,10 @@ def main() -> None:
                     print(results["bar"][-1], flush=True)
             for nodes in DEMO_NODES if "demo" in scenes else ():
                 for energy in (None, DEMO_ENERGY):
-                    extra = [] if energy is None else ["--fracture-energy", str(energy)]
+                    extra = ["--end-force", "0.9"] if energy is None else ["--fracture-energy", str(energy)]
                     out = Path(tmp) / f"demo-{'x'.join(map(str, nodes))}-{energy}"
-                    rows, summary, wall = run("demo_notched_tension.py",
-                                              ["--nodes", *map(str, nodes), *extra], out)
+                    rows, summary, wall = run("demo_notched_tension.py", ["--nodes", *map(str, nodes),
+                                              "--notch-depth", str(DEMO_NOTCH), *extra], out)
                     results["demo"].append(measure_demo(nodes, energy, rows, summary, wall))
                     print(results["demo"][-1], flush=True)
         Path(args.results).mkdir(parents=True, exist_ok=True)
@@ -106,11 +112,16 @@ def measure_demo(nodes, energy: float | None, rows: list[dict], summary: dict, w
     area0 = float(rows[0]["crack_area"]) if rows else 0.0
     grown = float(rows[-1]["crack_area"]) - area0 if rows else float("nan")
     total = float(rows[-1]["dissipation_total"]) if rows else float("nan")
+    to_separation = energy is not None          # the paper's law is stopped just past its peak
     return {"nodes": list(nodes), "h": 0.2 / (nodes[2] - 1), "fracture_energy": energy,
-            "end": end_of(summary), "steps": len(rows), "wall_s": wall,
+            "end": end_of(summary) if to_separation else "past the peak", "steps": len(rows), "wall_s": wall,
             "peak_force": max(abs(float(r["force"])) for r in rows) if rows else float("nan"),
             "dissipation": total, "crack_area_grown": grown,
-            "dissipation_per_area": total / grown if grown > 0 else float("nan")}
+            "dissipation_per_area": total / grown if to_separation and grown > 0 else None}
+
+
+def per_area(value: float | None) -> str:
+    return "—" if value is None else f"{value:.4g}"
 
 
 def render(results: dict, docs: Path) -> None:
@@ -133,7 +144,8 @@ def render(results: dict, docs: Path) -> None:
         rows = [r for r in results["demo"] if r["fracture_energy"] == energy]
         label = "paper's law" if energy is None else f"G_f = {energy:g} J/m²"
         axes[1].plot([r["h"] for r in rows], [1e-3 * r["peak_force"] for r in rows], "o-", label=label)
-        axes[2].plot([r["h"] for r in rows], [r["dissipation_per_area"] for r in rows], "o-", label=label)
+        if energy is not None:
+            axes[2].plot([r["h"] for r in rows], [r["dissipation_per_area"] for r in rows], "o-", label=label)
     axes[1].set(xlabel="cell height h [m]", ylabel="peak force [kN]", title="notched demo block")
     axes[2].set(xlabel="cell height h [m]", ylabel="dissipated energy / grown crack area [J/m²]",
                 title="notched demo block")
@@ -166,12 +178,13 @@ def render(results: dict, docs: Path) -> None:
     for r in results["demo"]:
         lines.append(f"| {'×'.join(map(str, r['nodes']))} | {r['h']:.4g} | {r['fracture_energy'] or 'off'} | "
                      f"{r['steps']} | {r['end']} | {1e-3 * r['peak_force']:.4g} | {r['dissipation']:.4g} | "
-                     f"{r['crack_area_grown']:.4g} | {r['dissipation_per_area']:.4g} |")
+                     f"{r['crack_area_grown']:.4g} | {per_area(r['dissipation_per_area'])} |")
     for energy in (None, DEMO_ENERGY):
         rows = [r for r in results["demo"] if r["fracture_energy"] == energy]
+        energies = [r["dissipation_per_area"] for r in rows if r["dissipation_per_area"] is not None]
         lines.append(f"\nSpread over the meshes, {'paper' if energy is None else 'G_f'}: peak force "
-                     f"{100 * spread(r['peak_force'] for r in rows):.1f} %, energy per crack area "
-                     f"{100 * spread(r['dissipation_per_area'] for r in rows):.1f} %.")
+                     f"{100 * spread(r['peak_force'] for r in rows):.1f} %"
+                     + (f", energy per crack area {100 * spread(energies):.1f} %." if energies else "."))
     lines += ["", "![against the cell size](mesh_objectivity.png)", "",
               "## Reading", "",
               "- With the paper's law the energy a crack dissipates per unit area is proportional to the "

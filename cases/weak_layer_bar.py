@@ -27,7 +27,14 @@ import numpy as np
 from mpi4py import MPI
 
 from meshes.box import box_mesh
-from rockfrac_fx.case import Curve, add_assembly_argument, add_path_arguments, case_parser, run_case
+from rockfrac_fx.case import (
+    Curve,
+    add_assembly_argument,
+    add_band_onset_argument,
+    add_path_arguments,
+    case_parser,
+    run_case,
+)
 from rockfrac_fx.cli import checked, solver_options
 from rockfrac_fx.loading import Displacement, Face, Fixed
 from rockfrac_fx.materials.vmib import VMIB, VMIBParameters, crack_band_stretch, peak_stretch
@@ -55,6 +62,7 @@ def parser() -> argparse.ArgumentParser:
             help=f"final mean strain in units of ε_t, in (0, {MAX_STRAIN:g}]")
     p.add_argument("--fracture-energy", type=float, default=None,
                    help="crack band: G_f [J/m²], > 0 (docs/design.md §3); default: off, the paper's law")
+    add_band_onset_argument(p)
     add_path_arguments(p)
     add_assembly_argument(p)
     return p
@@ -73,7 +81,7 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
     # VMIB checks its options before the mesh is built
     law = VMIB(VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
                weak_zone=lambda x: (x[2] > k * h) & (x[2] < (k + 1) * h), weak_factor=args.weak_factor,
-               fracture_energy=args.fracture_energy, assembly=args.vmib_assembly)
+               fracture_energy=args.fracture_energy, band_onset=args.band_onset, assembly=args.vmib_assembly)
     domain = box_mesh(comm, (SIDE, SIDE, L), (2, 2, n + 1))
     lateral = [Fixed(Face(f"{axis}{end}"), (i,)) for i, axis in enumerate("xy") for end in ("min", "max")]
     total = args.max_strain * VMIBParameters().eps_t * L
@@ -93,9 +101,15 @@ class Reference:
     rest_dissipation: float    # [J] what the elastic rest dissipates before the layer peaks (and after)
 
     def distance(self, u: float, force: float) -> float:
-        """Distance of (u, force) to the curve, in units of the peak's displacement and force."""
+        """Distance of (u, force) to the curve (the polyline through its samples), in units of the peak's
+        displacement and force."""
         k = int(np.argmax(self.force))
-        return float(np.hypot((self.u - u) / self.u[k], (self.force - force) / self.force[k]).min())
+        x, y = self.u / self.u[k], self.force / self.force[k]
+        px, py = u / self.u[k], force / self.force[k]
+        dx, dy = np.diff(x), np.diff(y)
+        along = ((px - x[:-1]) * dx + (py - y[:-1]) * dy) / np.maximum(dx * dx + dy * dy, 1e-300)
+        t = np.clip(along, 0.0, 1.0)
+        return float(np.hypot(x[:-1] + t * dx - px, y[:-1] + t * dy - py).min())
 
     def dissipation_at(self, force: float) -> float:
         """D at the post-peak point of the curve where the force is `force`."""
@@ -103,25 +117,26 @@ class Reference:
         return float(np.interp(-force, -self.force[k:], self.dissipation[k:]))
 
 
-def _strain_curve(params: VMIBParameters, rule: str, max_strain: float, points: int,
-                  fracture_energy: float | None, h: float):
+def _strain_curve(params: VMIBParameters, args: argparse.Namespace, max_strain: float, points: int):
     """The uniaxial-strain curve of the point law; with a crack band that of a cell h thick along z:
     in uniaxial strain along z every cell of the bar opens along z, and each is one layer thick."""
-    law = vmib_point(params, rule, fracture_energy=fracture_energy,
-                     element_size=h if fracture_energy is not None else None)
+    band = args.fracture_energy is not None
+    law = vmib_point(params, args.rule, fracture_energy=args.fracture_energy,
+                     element_size=L / args.layers if band else None, band_onset=args.band_onset)
     out = drive(law, "uniaxial-strain", max_strain, points)
     return np.array(out["strain"]), np.array(out["stress"])
 
 
 def separation_strain(params: VMIBParameters, args: argparse.Namespace) -> float:
     """A strain past the weak layer's full separation, in units of ε_t: 8 ε_t for the paper's law; with
-    a crack band the bonds' stretched branch reaches there β times further past the peak."""
+    a crack band the bonds' stretched branch reaches there β times further past its onset κ_m, where
+    c n κ_mⁿ = m (`band_integrity`)."""
     if args.fracture_energy is None:
         return 8.0
     beta = float(crack_band_stretch(args.fracture_energy, L / args.layers, params.E, params.nu, params.eps_t,
-                                    params.c, params.n))
-    kappa_pk = peak_stretch(params.c, params.n)
-    return kappa_pk + max(beta, 1.0) * (8.0 - kappa_pk)
+                                    params.c, params.n, args.band_onset))
+    kappa_m = peak_stretch(params.c, params.n) * args.band_onset ** (1 / params.n)
+    return kappa_m + max(beta, 1.0) * (8.0 - kappa_m)
 
 
 def _dissipated(strain: np.ndarray, stress: np.ndarray) -> np.ndarray:
@@ -136,9 +151,8 @@ def reference(args: argparse.Namespace, points: int = 4000) -> Reference:
     on the secant from there: ε_r = ε_r(σ_max) σ/σ_max. u = h ε_w + (L − h) ε_r, F = A σ, and
     D = A (h D_w(ε_w) + (L − h) D_r(ε_r,max)): the rest dissipates too, before the layer peaks."""
     p, h, area, weak = VMIBParameters(), L / args.layers, SIDE**2, weak_parameters(args)
-    ew, sw = _strain_curve(weak, args.rule, separation_strain(weak, args) * p.eps_t, points,
-                           args.fracture_energy, h)
-    er, sr = _strain_curve(p, args.rule, 1.5 * p.eps_t, points, args.fracture_energy, h)
+    ew, sw = _strain_curve(weak, args, separation_strain(weak, args) * p.eps_t, points)
+    er, sr = _strain_curve(p, args, 1.5 * p.eps_t, points)
     k, kr = int(np.argmax(sw)), int(np.argmax(sr))
     if not sr[kr] > sw[k]:
         raise ValueError("the weak layer must peak below the rest")

@@ -27,7 +27,15 @@ from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.heterogeneity import weibull_field
 from rockfrac_fx.loading import bounding_box
 from rockfrac_fx.materials.damage import Damage, DamageParameters
-from rockfrac_fx.materials.vmib import ASSEMBLIES, DEFAULT_ASSEMBLY, VMIB, VMIBParameters, separation_energy
+from rockfrac_fx.materials.vmib import (
+    ASSEMBLIES,
+    BAND_ONSET,
+    DEFAULT_ASSEMBLY,
+    MAX_BAND_ONSET,
+    VMIB,
+    VMIBParameters,
+    separation_energy,
+)
 from rockfrac_fx.output import gather_cells, plot_curve, render_cells, render_cracks
 from rockfrac_fx.run import Run, log0
 from rockfrac_fx.scene import Scene
@@ -98,7 +106,8 @@ PAPER = "paper"
 def add_vmib_arguments(p: Parser, paper_band: float) -> None:
     """`--cut-integrity` (when a VMIB cell becomes crack), `--fracture-energy` (the crack band: a
     number [J/m²], or `paper`: the energy per unit crack area the paper's law dissipates in a band one
-    cell of the paper's mesh wide, `paper_band` [m] across the expected crack) and `--vmib-assembly`.
+    cell of the paper's mesh wide, `paper_band` [m] across the expected crack), `--band-onset` and
+    `--vmib-assembly`.
     The law checks them (VMIB, built by `vmib_law` once the command line is parsed, before any mesh)."""
     p.add_argument("--cut-integrity", type=float, default=0.01,
                    help="cut a VMIB cell once its worst bond's integrity falls to this, in (0, 1): 0.01 "
@@ -110,6 +119,7 @@ def add_vmib_arguments(p: Parser, paper_band: float) -> None:
                         "(each cell's bonds soften past their peak over a strain stretched by its size; "
                         f"docs/design.md §3), or {PAPER}: what the paper's law dissipates on the paper's "
                         f"mesh ({paper_band:.4g} m across the crack); default: off, the paper's law")
+    add_band_onset_argument(p)
     add_assembly_argument(p)
 
     def resolve(args: argparse.Namespace) -> None:
@@ -119,6 +129,15 @@ def add_vmib_arguments(p: Parser, paper_band: float) -> None:
         vmib_law(args)
 
     p.after_parse(resolve)
+
+
+def add_band_onset_argument(p: argparse.ArgumentParser) -> None:
+    """`--band-onset`, read by `vmib_law` (or by a case that builds its VMIB itself; VMIB checks it)."""
+    p.add_argument("--band-onset", type=float, default=BAND_ONSET,
+                   help="crack band: where on each bond's branch past its peak the stretch starts, as the "
+                        f"bond's log-slope m in [1, {MAX_BAND_ONSET:g}] (1: at the peak; default "
+                        f"{BAND_ONSET:g}: bonds keep the paper's branch until their cell's stress has "
+                        "peaked, docs/design.md §3)")
 
 
 def add_assembly_argument(p: argparse.ArgumentParser) -> None:
@@ -131,10 +150,10 @@ def add_assembly_argument(p: argparse.ArgumentParser) -> None:
 
 def vmib_law(args: argparse.Namespace, params: VMIBParameters | None = None) -> VMIB:
     """The VMIB law of a case: `params` (default: the paper's Table 1 rock) with the options --rule,
-    --max-new-broken, --cut-integrity, --fracture-energy and --vmib-assembly."""
+    --max-new-broken, --cut-integrity, --fracture-energy, --band-onset and --vmib-assembly."""
     return VMIB(params or VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
                 cut_integrity=args.cut_integrity, fracture_energy=args.fracture_energy,
-                assembly=args.vmib_assembly)
+                band_onset=args.band_onset, assembly=args.vmib_assembly)
 
 
 def damage_law(domain, args: argparse.Namespace, **uniform) -> Damage:

@@ -105,11 +105,11 @@ class PointLaw:
 
 def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool = True,
                linear: bool = False, fracture_energy: float | None = None,
-               element_size: float | None = None) -> PointLaw:
+               element_size: float | None = None, band_onset: float = vmib.BAND_ONSET) -> PointLaw:
     """The VMIB law at a point; the state is the bond history per direction, as in the scenes (κ_max,
     or with a crack band the damage). With a fracture energy [J/m²] and an element size [m], the crack
-    band's stretch of a cell that size in every
-    direction (refused where the stretch would fall below 1)."""
+    band's stretch of a cell that size in every direction, from `band_onset` on each bond's branch
+    (refused where the stretch would not be positive)."""
     params.check()
     rule = get_rule(rule_name)
     constants = {k: getattr(params, k) for k in ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")}
@@ -117,21 +117,23 @@ def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool =
     if fracture_energy is not None:
         check_finite_range("element-size", element_size, low=0.0, low_open=True, hint=" m")
         check_finite_range("fracture-energy", fracture_energy, low=0.0, low_open=True, hint=" J/m²")
+        check_finite_range("band-onset", band_onset, low=1.0, high=vmib.MAX_BAND_ONSET)
         beta = float(vmib.crack_band_stretch(fracture_energy, element_size, params.E, params.nu, params.eps_t,
-                                             params.c, params.n))
+                                             params.c, params.n, band_onset))
         if not beta > 0.0:
             largest = fracture_energy / vmib.separation_energy(params.E, params.nu, params.eps_t, params.c,
-                                                               params.n, part="pre")
+                                                               params.n, part="pre", onset=band_onset)
             raise ParameterError(f"element-size = {element_size:g} m: must be under {largest:.4g} m for "
                                  f"fracture-energy = {fracture_energy:g} J/m² (a larger cell dissipates "
-                                 "more before its bonds peak)")
+                                 "more before the stretch's onset on its bonds)")
         stretch = beta
 
     def stress(eps, state, **p):
-        return vmib.stress(eps, rule, **p, history=state, linear=linear, stretch=stretch)
+        return vmib.stress(eps, rule, **p, history=state, linear=linear, stretch=stretch, onset=band_onset)
 
     def update(eps, state, **p):
-        current = vmib.history_measures(eps, rule, p["eps_t"], p["eps_c"], p["c"], p["n"], stretch)
+        current = vmib.history_measures(eps, rule, p["eps_t"], p["eps_c"], p["c"], p["n"], stretch,
+                                        band_onset)
         return ufl.as_vector([ufl.max_value(current[i], state[i]) for i in range(rule.num_directions)])
 
     if not irreversible or linear:
@@ -158,7 +160,7 @@ MODELS: dict[str, Callable[[argparse.Namespace], PointLaw]] = {
     "vmib": lambda a: vmib_point(
         vmib.VMIBParameters(E=a.E, nu=a.nu, eps_t=a.eps_t, eps_c=a.eps_c, c=a.c, n=a.n, f_min=a.f_min,
                             allow_high_poisson=a.allow_high_poisson), a.rule, not a.reversible,
-        fracture_energy=a.fracture_energy, element_size=a.element_size),
+        fracture_energy=a.fracture_energy, element_size=a.element_size, band_onset=a.band_onset),
     "damage": lambda a: damage_point(damage.DamageParameters(
         E=a.E, nu=a.nu, sigma_t=a.sigma_t, sigma_c=a.sigma_c, phi=a.phi, lam=a.lam, D_max=a.d_max,
         tension_onset=a.tension_onset)),
@@ -285,6 +287,9 @@ def parser() -> argparse.ArgumentParser:
                         "(off: the paper's law)")
     v.add_argument("--element-size", type=float, default=None,
                    help="crack band: the cell size h [m] the point stands for (with --fracture-energy)")
+    v.add_argument("--band-onset", type=float, default=vmib.BAND_ONSET,
+                   help="crack band: the bond log-slope at which the stretch starts, in "
+                        f"[1, {vmib.MAX_BAND_ONSET:g}]")
     g = p.add_argument_group("damage")
     dd = damage.DamageParameters()
     g.add_argument("--sigma-t", type=float, default=dd.sigma_t, help="tensile strength [Pa]")

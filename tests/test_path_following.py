@@ -62,7 +62,8 @@ def test_traced_points_lie_on_the_closed_form_through_the_snap_back(law, request
     """Every converged state (u, F) lies within 1 % of the closed-form curve (distance in units of the
     peak's u and F: the FE bar is exact for uniaxial strain, the curve's sampling and Newton's
     tolerance are far below), the path passes the turning point (the displacement falls over steps
-    under dissipation control: the branch load control cannot follow) and the run ends separated,
+    under dissipation control, the branch load control cannot follow, to within 2 % of the peak's u of
+    the closed form's smallest u past the peak: twice the distance allowed) and the run ends separated,
     with the reaction below 1 % of its peak and no step forced through. The last state, the one that
     ends the run, is held to the separation checks only: a last step whose Δτ exceeds what the layer
     has left overshoots past full separation, beyond the closed form's range (whether it does is
@@ -77,7 +78,9 @@ def test_traced_points_lie_on_the_closed_form_through_the_snap_back(law, request
     k = int(np.argmax(force))
     falling = np.diff(u[k:]) < 0
     assert falling.sum() >= 5                          # steps on the branch where u decreases
-    assert u[k:].min() < 0.5 * u[k]                    # ... far down it
+    peak = int(np.argmax(closed_form.force))           # ... down to the closed form's turning point
+    turning = closed_form.u[peak:].min()
+    assert u[k:].min() < turning + 0.02 * closed_form.u[peak]
     assert "dissipation" in {r["control"] for r in rows[k:]}
     assert summary["end"] == "separated" and summary["completed"] and not summary["unstable_steps"]
     assert force[-1] < 0.01 * force.max()

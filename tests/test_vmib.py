@@ -238,35 +238,41 @@ def test_separation_energy_is_the_closed_form_sphere_sum():
     assert out["dissipated_energy"][-1] == pytest.approx(expected, rel=1e-4)
 
 
+@pytest.mark.parametrize("onset", [1.0, vmib.BAND_ONSET])
 @pytest.mark.parametrize("size", [0.01, 0.04])
-def test_crack_band_dissipates_the_fracture_energy_per_cell_size(size):
+def test_crack_band_dissipates_the_fracture_energy_per_cell_size(size, onset):
     """With --fracture-energy G_f and --element-size h a point under triaxial tension dissipates G_f / h
     to full separation (the definition of the stretch: checked against the driven law, not the
-    formula), for two sizes a factor 4 apart, within 1e-3 (the trapezoidal work of 8000 steps over a
-    branch stretched up to 20×); up to the bond peak the curve is the paper law's, to round-off."""
+    formula), for two sizes a factor 4 apart and the stretch starting at the bond peak or at the
+    default onset, within 1e-3 (the trapezoidal work of 16000 steps over a branch stretched up to 46×);
+    up to the onset κ_m (c n κ_mⁿ = m) the curve is the paper law's, to round-off."""
     paper_energy = vmib.separation_energy(PARAMS.E, PARAMS.nu, PARAMS.eps_t, PARAMS.c, PARAMS.n)
     fracture_energy = 2.0 * paper_energy * 0.04
-    band = drive(vmib_point(PARAMS, "lebedev-14", fracture_energy=fracture_energy, element_size=size),
-                 "triaxial-tension", 40 * PARAMS.eps_t, 8000)
+    band = drive(vmib_point(PARAMS, "lebedev-14", fracture_energy=fracture_energy, element_size=size,
+                            band_onset=onset), "triaxial-tension", 100 * PARAMS.eps_t, 16000)
     assert band["dissipated_energy"][-1] * size == pytest.approx(fracture_energy, rel=1e-3)
-    paper = drive(vmib_point(PARAMS, "lebedev-14"), "triaxial-tension", 40 * PARAMS.eps_t, 8000)
-    pre = np.array(band["strain"]) < vmib.peak_stretch(PARAMS.c, PARAMS.n) * PARAMS.eps_t
+    paper = drive(vmib_point(PARAMS, "lebedev-14"), "triaxial-tension", 100 * PARAMS.eps_t, 16000)
+    kappa_m = vmib.peak_stretch(PARAMS.c, PARAMS.n) * onset ** (1 / PARAMS.n)
+    pre = np.array(band["strain"]) < kappa_m * PARAMS.eps_t
     assert pre.sum() > 100
     np.testing.assert_allclose(np.array(band["stress"])[pre], np.array(paper["stress"])[pre], rtol=1e-12)
 
 
-def crack_band_energy_closed_form(rule, fracture_energy: float, size: float, direction: np.ndarray) -> float:
+def crack_band_energy_closed_form(rule, fracture_energy: float, size: float, direction: np.ndarray,
+                                  onset: float) -> float:
     """The energy per unit volume the crack band dissipates to full separation along the proportional
     path ε = s E (E = `direction`), computed bond by bond, independently of the law's UFL. With
     A = (|ε_n|/ε_b)ⁿ, B = (|γ|²/ε_b²)ⁿ per unit s the paper's exponent is A sⁿ + B s²ⁿ, ψ = a s² with
-    a = ½ (k ε_n² + r |γ|²), and the bond's work is ∫ f dψ. Its ray force 2 a s f peaks at s_p,
-    s_pⁿ = 2 q_pk / (A + √(A² + 8 q_pk B)); the band keeps the paper's work up to s_p and multiplies
-    the paper's work beyond it by β: both by adaptive quadrature of the paper's f (to 6 s_p: beyond, the
-    exponent exceeds q_pk 6ⁿ, and f < e^(−324))."""
+    a = ½ (k ε_n² + r |γ|²), and the bond's work is ∫ f dψ. Its ray force 2 a s f has the log-slope
+    1 − c n (A sⁿ + 2 B s²ⁿ), which reaches 1 − m at s_m, s_mⁿ = 2 q_m / (A + √(A² + 8 q_m B)) with
+    q_m = m/(c n); the band keeps the paper's work up to s_m and multiplies the paper's work beyond it
+    by β: both by adaptive quadrature of the paper's f (to 6 s_m: beyond, the exponent exceeds
+    q_pk 6ⁿ, and f < e^(−324))."""
     k, r = vmib.bond_stiffness(PARAMS.E, PARAMS.nu)
     c, n = PARAMS.c, PARAMS.n
-    q_pk = vmib.peak_exponent(c, n)
-    beta = float(vmib.crack_band_stretch(fracture_energy, size, PARAMS.E, PARAMS.nu, PARAMS.eps_t, c, n))
+    q_m = onset / (c * n)
+    beta = float(vmib.crack_band_stretch(fracture_energy, size, PARAMS.E, PARAMS.nu, PARAMS.eps_t, c, n,
+                                         onset))
     total = 0.0
     for xi, w in zip(rule.directions, rule.weights, strict=True):
         eps_n = xi @ direction @ xi
@@ -275,28 +281,30 @@ def crack_band_energy_closed_form(rule, fracture_energy: float, size: float, dir
         A, B = (abs(eps_n) / eps_b) ** n, (gamma @ gamma / eps_b**2) ** n
         if A + B == 0.0:
             continue                                   # a bond the path does not stretch
-        s_p = (2 * q_pk / (A + math.sqrt(A * A + 8 * q_pk * B))) ** (1 / n)
+        s_m = (2 * q_m / (A + math.sqrt(A * A + 8 * q_m * B))) ** (1 / n)
         a = 0.5 * (k * eps_n**2 + r * gamma @ gamma)
 
         def work(s, A=A, B=B, a=a):
             return math.exp(-c * (A * s**n + B * s ** (2 * n))) * 2 * a * s
 
-        pre = quad(work, 0.0, s_p, epsabs=0.0, epsrel=1e-12)[0]
-        post = quad(work, s_p, 6 * s_p, epsabs=0.0, epsrel=1e-12)[0]    # f < exp(−6ⁿ/n) beyond
+        pre = quad(work, 0.0, s_m, epsabs=0.0, epsrel=1e-12)[0]
+        post = quad(work, s_m, 6 * s_m, epsabs=0.0, epsrel=1e-12)[0]    # f < exp(−6ⁿ/n) beyond
         total += w * (pre + beta * post)
     return total
 
 
-@pytest.mark.parametrize("path, max_strain", [("uniaxial-strain", 150.0), ("shear", 1000.0)])
+@pytest.mark.parametrize("onset", [1.0, vmib.BAND_ONSET])
+@pytest.mark.parametrize("path, max_strain", [("uniaxial-strain", 450.0), ("shear", 3000.0)])
 @pytest.mark.parametrize("size", [0.01, 0.04])
-def test_crack_band_stretches_the_post_peak_energy_of_every_bond(path, max_strain, size):
+def test_crack_band_stretches_the_post_peak_energy_of_every_bond(path, max_strain, size, onset):
     """Off triaxial tension the bonds also shear. The crack band maps each bond's strain back along its
-    ray past the ray's force peak, so along any proportional path every bond's work past that peak is
-    β times the paper's and the point dissipates the bond-by-bond closed form
-    (`crack_band_energy_closed_form`): uniaxial strain (axis bonds normal, diagonals mixed) and simple
-    shear (axis bonds in pure shear, diagonals in tension and compression), two sizes a factor 4 apart,
-    within 1e-4 (the trapezoidal work of 8000 steps and f_min = 1e-6 of stiffness left). A stretch of
-    κ = q^(1/n) itself, of degree 2 in the strain where the shear term dominates, misses it by 40–70 %."""
+    ray past the onset on the ray (its force peak, or further on), so along any proportional path every
+    bond's work past the onset is β times the paper's and the point dissipates the bond-by-bond closed
+    form (`crack_band_energy_closed_form`): uniaxial strain (axis bonds normal, diagonals mixed) and
+    simple shear (axis bonds in pure shear, diagonals in tension and compression), two sizes a factor 4
+    apart, onset at the peak and the default, within 1e-4 (the trapezoidal work of 8000 steps and
+    f_min = 1e-6 of stiffness left). A stretch of κ = q^(1/n) itself, of degree 2 in the strain where
+    the shear term dominates, misses it by 40–70 %."""
     rule = get_rule("lebedev-14")
     paper_energy = vmib.separation_energy(PARAMS.E, PARAMS.nu, PARAMS.eps_t, PARAMS.c, PARAMS.n)
     fracture_energy = 2.0 * paper_energy * 0.04
@@ -305,9 +313,9 @@ def test_crack_band_stretches_the_post_peak_energy_of_every_bond(path, max_strai
         direction[0, 1] = direction[1, 0] = 0.5
     else:
         direction[0, 0] = 1.0
-    band = drive(vmib_point(PARAMS, rule.name, fracture_energy=fracture_energy, element_size=size),
-                 path, max_strain * PARAMS.eps_t, 8000)
-    expected = crack_band_energy_closed_form(rule, fracture_energy, size, direction)
+    band = drive(vmib_point(PARAMS, rule.name, fracture_energy=fracture_energy, element_size=size,
+                            band_onset=onset), path, max_strain * PARAMS.eps_t, 8000)
+    expected = crack_band_energy_closed_form(rule, fracture_energy, size, direction, onset)
     assert band["dissipated_energy"][-1] == pytest.approx(expected, rel=1e-4)
 
 

@@ -120,45 +120,57 @@ def bond_exponent(eps_n, gamma, eps_t, eps_c, n):
     return normal + shear
 
 
+BAND_ONSET = 4.0
+MAX_BAND_ONSET = 16.0      # past it (n = 4) the stretch acts on under 0.5 % of a normal bond's energy
+"""The crack band's onset m on a bond's ray (`band_integrity`): the stretch starts where the bond's
+log-slope −d ln f / d ln t = c n (A tⁿ + 2B t²ⁿ) reaches m, m = 1 being the ray peak. m = 4 (the ray
+force down to 67 % of its peak on a normal bond) leaves every bond on the paper's branch until its
+cell's stress has peaked on the uniaxial paths (docs/design.md §3), so the crack band moves no peak."""
+
+
 def peak_exponent(c, n):
     """q_pk = 1/(c n): a bond's exponent at its peak (κ_pk = q_pk^(1/n), `peak_stretch`); numbers or
     UFL constants."""
     return 1.0 / (c * n)
 
 
-def separation_integrals(c: float, n: float) -> tuple[float, float]:
-    """(w_pre, w_post) = ∫ x e^(−c xⁿ) dx over [0, κ_pk] and [κ_pk, ∞): a bond's energy to full
-    separation before and after its peak, in units of k ε_b² (closed form: with t = c xⁿ,
-    ∫₀^X x e^(−c xⁿ) dx = c^(−2/n) γ(2/n, c Xⁿ)/n, and c κ_pkⁿ = 1/n)."""
+def separation_integrals(c: float, n: float, onset: float = 1.0) -> tuple[float, float]:
+    """(w_pre, w_post) = ∫ x e^(−c xⁿ) dx over [0, κ_m] and [κ_m, ∞): a normal bond's energy to full
+    separation before and after the point κ_m of its branch where c n κ_mⁿ = `onset` (1: its peak κ_pk),
+    in units of k ε_b² (closed form: with t = c xⁿ, ∫₀^X x e^(−c xⁿ) dx = c^(−2/n) γ(2/n, c Xⁿ)/n)."""
     total = math.gamma(2 / n) / (n * c ** (2 / n))
-    pre = total * float(special.gammainc(2 / n, 1 / n))
+    pre = total * float(special.gammainc(2 / n, onset / n))
     return pre, total - pre
 
 
-def band_integrity(normal, shear, c, n, stretch):
+def band_integrity(normal, shear, c, n, stretch, onset=BAND_ONSET):
     """The crack band's integrity f̃ of one bond at the current strain (UFL; `bond_parts` A, B, the
-    stretch β > 0 of the cell), docs/design.md §3. On the ray ε → tε the exponent is A tⁿ + B t²ⁿ and
-    the bond's force along it, ∝ t f, peaks where A tⁿ + 2 B t²ⁿ = q_pk = 1/(c n); the current strain
-    (t = 1) is past that ray peak when A + 2B > q_pk, and the peak lies at t_p with
-    t_pⁿ = 2 q_pk / (A + √(A² + 8 q_pk B)). Past it the strain is mapped back along the ray,
+    stretch β > 0 of the cell, the onset m ≥ 1), docs/design.md §3. On the ray ε → tε the exponent is
+    A tⁿ + B t²ⁿ and the bond's force along it, ∝ t f, has the log-slope 1 − c n (A tⁿ + 2 B t²ⁿ): it
+    peaks where A tⁿ + 2 B t²ⁿ = q_pk = 1/(c n), and the stretch starts further on, where
+    A tⁿ + 2 B t²ⁿ = q_m = m q_pk. The current strain (t = 1) is past that onset when A + 2B > q_m, and
+    the onset lies at t_m with t_mⁿ = 2 q_m / (A + √(A² + 8 q_m B)). Past it the strain is mapped back
+    along the ray,
 
-        f̃ = ρ exp(−c (ρⁿ A + ρ²ⁿ B)),   ρ = t_p + (1 − t_p)/β,
+        f̃ = ρ exp(−c (ρⁿ A + ρ²ⁿ B)),   ρ = t_m + (1 − t_m)/β,
 
-    the paper's f at the strain ρε times ρ: the ray force at t is the paper's at t_p + (t − t_p)/β, so
-    the bond's work past its ray peak is β times the paper's, on every ray, and f̃ is C¹ at the peak
-    (the ray force is stationary there on both sides). Before it f̃ = exp(−c q). For a bond without
-    shear (B = 0), t_p = κ_pk/κ. The root's argument is at least q_pk² where the branch is taken, so
-    bounding it there keeps the derivative finite at zero strain."""
-    q_pk = peak_exponent(c, n)
-    root = ufl.sqrt(ufl.max_value(normal**2 + 8 * q_pk * shear, q_pk**2))
-    t_peak = (2 * q_pk / (normal + root)) ** (1.0 / n)
-    rho = t_peak + (1 - t_peak) / stretch
+    the paper's f at the strain ρε times ρ: the ray force at t is the paper's at t_m + (t − t_m)/β, so
+    the bond's work past the onset is β times the paper's, on every ray. With m = 1 f̃ is C¹ (the ray
+    force is stationary at its peak on both sides); with m > 1 the ray force is continuous and its
+    slope changes by the factor 1/β at the onset, as in a bilinear softening law. Before the onset
+    f̃ = exp(−c q). For a bond without shear (B = 0), t_m = κ_m/κ. The root's argument is at least q_m²
+    where the branch is taken, so bounding it there keeps the derivative finite at zero strain."""
+    q_m = onset * peak_exponent(c, n)
+    root = ufl.sqrt(ufl.max_value(normal**2 + 8 * q_m * shear, q_m**2))
+    t_onset = (2 * q_m / (normal + root)) ** (1.0 / n)
+    rho = t_onset + (1 - t_onset) / stretch
     rho_n = power(rho, n)
     stretched = rho * ufl.exp(-c * (rho_n * normal + rho_n**2 * shear))
-    return ufl.conditional(ufl.gt(normal + 2 * shear, q_pk), stretched, ufl.exp(-c * (normal + shear)))
+    return ufl.conditional(ufl.gt(normal + 2 * shear, q_m), stretched, ufl.exp(-c * (normal + shear)))
 
 
-def _integrity(eps_n, gamma, eps_t, eps_c, c, n, history=None, loading_ties=False, stretch=None):
+def _integrity(eps_n, gamma, eps_t, eps_c, c, n, history=None, loading_ties=False, stretch=None,
+               onset=BAND_ONSET):
     """f of one bond with its history (UFL; docs/design.md §3). The paper's law: f = exp(−c max(q, q_max))
     with the history κ_max = q_max^(1/n). With a crack band the history is the bond's damage
     d_max = 1 − f_min, and f = 1 − max(1 − f̃, d_max). Ties go to the history (the secant at a committed
@@ -174,10 +186,11 @@ def _integrity(eps_n, gamma, eps_t, eps_c, c, n, history=None, loading_ties=Fals
 
     if stretch is None:
         return ufl.exp(-c * worst(normal + shear, None if history is None else power(history, n)))
-    return 1 - worst(1 - band_integrity(normal, shear, c, n, stretch), history)
+    return 1 - worst(1 - band_integrity(normal, shear, c, n, stretch, onset), history)
 
 
-def history_measures(eps, rule: SphereRule, eps_t, eps_c, c, n, stretch=None) -> ufl.core.expr.Expr:
+def history_measures(eps, rule: SphereRule, eps_t, eps_c, c, n, stretch=None,
+                     onset=BAND_ONSET) -> ufl.core.expr.Expr:
     """UFL vector, per direction of the rule, of what the history keeps the maximum of: the stretch
     κ = q^(1/n) for the paper's law, the damage 1 − f̃ with a crack band (`band_integrity`)."""
     values = []
@@ -186,7 +199,8 @@ def history_measures(eps, rule: SphereRule, eps_t, eps_c, c, n, stretch=None) ->
         if stretch is None:
             values.append(bond_exponent(eps_n, gamma, eps_t, eps_c, n) ** (1.0 / n))
         else:
-            values.append(1 - band_integrity(*bond_parts(eps_n, gamma, eps_t, eps_c, n), c, n, stretch))
+            values.append(1 - band_integrity(*bond_parts(eps_n, gamma, eps_t, eps_c, n), c, n, stretch,
+                                             onset))
     return ufl.as_vector(values)
 
 
@@ -201,7 +215,7 @@ def ray_peak_ratios(eps, rule: SphereRule, eps_t, eps_c, c, n) -> ufl.core.expr.
 
 
 def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, linear: bool = False,
-           acting=None, loading_ties: bool = False, stretch=None):
+           acting=None, loading_ties: bool = False, stretch=None, onset=BAND_ONSET):
     """VMIB stress for the UFL strain `eps`.
 
     history: UFL vector per direction of κ_max (the paper's law) or, with a crack band, of the damage
@@ -216,7 +230,7 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
              dissipation control linearises) instead of the secant (what keeps Newton from a
              homogeneous softening state on the homogeneous branch under load control).
     stretch: the crack-band stretch β of the cell (`band_integrity`; a DG0 field or a number), or None:
-             the paper's law.
+             the paper's law; onset: where on each bond's branch it starts (`band_integrity`).
     """
     k, r = bond_stiffness(E, nu)
     sigma = 0
@@ -229,12 +243,13 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
             sigma = sigma + float(w) * bond
             continue
         kept = None if history is None else history[i]
-        f = _integrity(eps_n, gamma, eps_t, eps_c, c, n, kept, loading_ties, stretch)
+        f = _integrity(eps_n, gamma, eps_t, eps_c, c, n, kept, loading_ties, stretch, onset)
         sigma = sigma + float(w) * (f_min + (1 - f_min) * f) * bond
     return sigma
 
 
-def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, stretch=None):
+def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, stretch=None,
+                onset=BAND_ONSET):
     """Energy density [J/m³] the bonds dissipate from their history to the trial state at `eps`:
 
         Σ_i w_i ψ_i(ε) (f_r,i(history) − f_r,i(trial)),   ψ = ½ (k ε_n² + r |γ|²),
@@ -246,7 +261,7 @@ def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, his
     for i, (xi, w) in enumerate(zip(rule.directions, rule.weights, strict=True)):
         eps_n, gamma = bond_kinematics(eps, xi)
         old = ufl.exp(-c * power(history[i], n)) if stretch is None else 1 - history[i]
-        new = _integrity(eps_n, gamma, eps_t, eps_c, c, n, history[i], stretch=stretch)
+        new = _integrity(eps_n, gamma, eps_t, eps_c, c, n, history[i], stretch=stretch, onset=onset)
         psi = 0.5 * (k * eps_n**2 + r * ufl.dot(gamma, gamma))
         total = total + float(w) * psi * (1 - f_min) * (old - new)
     return total
@@ -260,22 +275,24 @@ def integrity(history: np.ndarray, rule: SphereRule, c: float, n: float, band: b
 
 
 def crack_band_stretch(fracture_energy: float, width: np.ndarray, E: float, nu: float, eps_t: np.ndarray,
-                       c: float, n: float) -> np.ndarray:
+                       c: float, n: float, onset: float = BAND_ONSET) -> np.ndarray:
     """The stretch β of the bonds of a cell `width` [m] across its crack: under equal triaxial tension
     every bond stretches alike and a unit volume dissipates Σ_i w_i k ε_t² (w_pre + β w_post) =
-    4π k ε_t² (w_pre + β w_post) to full separation; β makes that G_f / h (the crack band of Bažant & Oh:
-    a band one cell wide dissipates G_f per unit crack area; h from `materials.crack_band`)."""
+    4π k ε_t² (w_pre + β w_post) to full separation, split at the band's `onset`
+    (`separation_integrals`); β makes that G_f / h (the crack band of Bažant & Oh: a band one cell wide
+    dissipates G_f per unit crack area; h from `materials.crack_band`)."""
     k, _ = bond_stiffness(E, nu)
-    pre, post = separation_integrals(c, n)
+    pre, post = separation_integrals(c, n, onset)
     return (fracture_energy / (4 * math.pi * k * eps_t**2 * width) - pre) / post
 
 
-def separation_energy(E: float, nu: float, eps_t: float, c: float, n: float, part: str = "all") -> float:
+def separation_energy(E: float, nu: float, eps_t: float, c: float, n: float, part: str = "all",
+                      onset: float = BAND_ONSET) -> float:
     """The energy per unit volume [J/m³] the paper's law (no stretch) dissipates under equal triaxial
-    tension: 4π k ε_t² (w_pre + w_post) to full separation ("all"), or only the part before the bond
-    peak ("pre", what no stretch can change: G_f / h must exceed it)."""
+    tension: 4π k ε_t² (w_pre + w_post) to full separation ("all"), or only the part before the crack
+    band's `onset` ("pre", what no stretch can change: G_f / h must exceed it)."""
     k, _ = bond_stiffness(E, nu)
-    pre, post = separation_integrals(c, n)
+    pre, post = separation_integrals(c, n, onset)
     return 4 * math.pi * k * eps_t**2 * (pre if part == "pre" else pre + post)
 
 
@@ -308,12 +325,14 @@ class VMIB:
     def __init__(self, params: VMIBParameters, rule: SphereRule, irreversible: bool = True,
                  max_new_broken: int | None = None, weak_zone=None, weak_factor: float = 0.9,
                  cut_integrity: float = 0.01, fracture_energy: float | None = None,
-                 assembly: str = DEFAULT_ASSEMBLY):
+                 band_onset: float = BAND_ONSET, assembly: str = DEFAULT_ASSEMBLY):
         params.check()
         self.assembly = check_choice("vmib-assembly", assembly, ASSEMBLIES)
         if fracture_energy is not None:
             check_finite_range("fracture-energy", fracture_energy, low=0.0, low_open=True, hint=" J/m²")
         self.fracture_energy = fracture_energy
+        check_finite_range("band-onset", band_onset, low=1.0, high=MAX_BAND_ONSET)
+        self.band_onset = band_onset
         check_finite_range("cut_integrity", cut_integrity, low=0.0, high=1.0, low_open=True, high_open=True)
         self.cut_integrity = cut_integrity
         check_finite_range("weak_factor", weak_factor, low=0.0, high=1.0, low_open=True)
@@ -337,8 +356,9 @@ class VMIB:
         """The law's parameters as numbers (summary.json; restarts compare them)."""
         p = self.params
         names = ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")
-        return {name: float(getattr(p, name)) for name in names} | {"rule": self.rule.name,
-                                                                     "fracture_energy": self.fracture_energy}
+        return {name: float(getattr(p, name)) for name in names} | {
+            "rule": self.rule.name, "fracture_energy": self.fracture_energy,
+            "band_onset": self.band_onset if self.fracture_energy is not None else None}
 
     def build(self, domain, eps, cut_mask=None) -> Material:
         """The VMIB material of `domain` (rockfrac_fx.materials.base). cut_mask is not used: a cut
@@ -361,7 +381,8 @@ class VMIB:
             history = self.bond_history
 
         def law(strain, **options):
-            return stress(strain, self.rule, **k, history=history, stretch=stretch, **options)
+            return stress(strain, self.rule, **k, history=history, stretch=stretch, onset=self.band_onset,
+                          **options)
 
         def secant(deps):
             return law(eps, acting=deps)
@@ -380,7 +401,8 @@ class VMIB:
                         loading_stress=loading(eps),
                         output=self.history.integrity, damage=lambda: 1.0 - self.history.integrity.x.array,
                         cut_candidates=self.history.cut_candidates,
-                        dissipation=dissipation(eps, self.rule, **k, history=history, stretch=stretch),
+                        dissipation=dissipation(eps, self.rule, **k, history=history, stretch=stretch,
+                                                onset=self.band_onset),
                         parameters=self.summary(), cell_stress=cell_stress)
 
     def _crack_band(self, domain, strength_scale) -> CrackBand:
@@ -391,10 +413,11 @@ class VMIB:
         eps_t = p.eps_t * np.broadcast_to(np.asarray(strength_scale, dtype=float), (num_cells,))
 
         def stretch_of(width: np.ndarray, cells: np.ndarray) -> np.ndarray:
-            return crack_band_stretch(self.fracture_energy, width, p.E, p.nu, eps_t[cells], p.c, p.n)
+            return crack_band_stretch(self.fracture_energy, width, p.E, p.nu, eps_t[cells], p.c, p.n,
+                                      self.band_onset)
 
         def pre_density(scale: float) -> float:
-            return separation_energy(p.E, p.nu, p.eps_t * scale, p.c, p.n, part="pre")
+            return separation_energy(p.E, p.nu, p.eps_t * scale, p.c, p.n, part="pre", onset=self.band_onset)
 
         return CrackBand(domain, self.fracture_energy, stretch_of, strength_scale, pre_density)
 
@@ -420,7 +443,8 @@ class BondHistory:
         k = law.const
         band = law.band
         self.expr = compat.expression(history_measures(eps, law.rule, k["eps_t"], k["eps_c"], k["c"], k["n"],
-                                                       None if band is None else band.stretch), space)
+                                                       None if band is None else band.stretch,
+                                                       law.band_onset), space)
         c, n = law.params.c, law.params.n
         if band is None:
             self.broken = (np.log(1e12) / c) ** (1 / n)           # κ at which f = 1e-12
