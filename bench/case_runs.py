@@ -64,7 +64,17 @@ def scenes_parser(doc: str, scenes: tuple[str, ...]) -> argparse.ArgumentParser:
     p.add_argument("--scenes", default=",".join(scenes),
                    help=f"the scenes to run (comma-separated, of {', '.join(scenes)}); the others' rows are "
                         "kept from the results JSON")
+    p.add_argument("--band-only", action="store_true",
+                   help="run the paper's law only on meshes the results JSON has no row of it for (the "
+                        "crack band's options do not change it), the crack band on every mesh")
     return p
+
+
+def kept_paper_row(args: argparse.Namespace, saved: list[dict], key: str, value) -> dict | None:
+    """With --band-only, the paper law's row (fracture_energy None) of `saved` whose `key` is `value`."""
+    if not args.band_only:
+        return None
+    return next((r for r in saved if r["fracture_energy"] is None and r[key] == value), None)
 
 
 def chosen_scenes(p: argparse.ArgumentParser, args: argparse.Namespace, scenes: tuple[str, ...]) -> list[str]:

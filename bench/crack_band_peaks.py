@@ -12,7 +12,7 @@ breakdown pressure.
   radius 0.3 m, 0.3 m apart, volume control in steps of 2 cm³) on 8×12×8, 10×16×10 and 12×18×12 nodes,
   serially: the breakdown pressure, the highest pressure before the first growth beyond the flaws.
 
-Each with the paper's law and with G_f (case 1: 150 J/m², hydraulic: 200 J/m²; both let every mesh's
+Each with the paper's law and with G_f (case 1: 150 J/m², hydraulic: 300 J/m²; both let every mesh's
 cells dissipate it, docs/design.md §3). The spread is max/min − 1 over the three meshes.
 """
 
@@ -23,12 +23,12 @@ import tempfile
 from pathlib import Path
 
 import hydraulic_controls
-from case_runs import chosen_scenes, history, run_case, scenes_parser, spread
+from case_runs import chosen_scenes, history, kept_paper_row, run_case, scenes_parser, spread
 
 SCENES = ("case1", "hydraulic")
 CASE1_MESHES = ((6, 10, 14), (8, 14, 20), (10, 18, 26))
 CASE1_ENERGY = 150.0
-HYDRAULIC_ENERGY = 200.0
+HYDRAULIC_ENERGY = 300.0
 
 
 def measure_case1(nodes, energy: float | None, out: Path) -> dict:
@@ -88,12 +88,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for scene in scenes:
             measure, meshes, energy_on = MEASURES[scene]
-            results[scene] = []
+            before, results[scene] = results.get(scene, []), []
             for nodes in meshes:
+                kept = kept_paper_row(args, before, "nodes", list(nodes))
                 for energy in (None, energy_on):
                     out = Path(tmp) / f"{scene}_{'x'.join(map(str, nodes))}_{energy}"
-                    results[scene].append(measure(nodes, energy, out))
-                    print(results[scene][-1], flush=True)
+                    row = kept if energy is None and kept is not None else measure(nodes, energy, out)
+                    results[scene].append(row)
+                    print(row, flush=True)
             saved.write_text(json.dumps(results, indent=1))
     render(results, Path(args.docs))
 

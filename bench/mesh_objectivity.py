@@ -35,7 +35,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from case_runs import ROOT, chosen_scenes, history, scenes_parser, spread
+from case_runs import ROOT, chosen_scenes, history, kept_paper_row, scenes_parser, spread
 
 sys.path.insert(0, str(ROOT))
 
@@ -62,19 +62,27 @@ def main() -> None:
     if args.report is not None:
         results = json.loads(Path(args.report).read_text())
     else:
-        kept = json.loads(saved.read_text()) if set(scenes) != set(SCENES) else {}
+        kept = json.loads(saved.read_text()) if set(scenes) != set(SCENES) or args.band_only else {}
         results = {scene: [] if scene in scenes else kept[scene] for scene in SCENES}
         (ROOT / "results").mkdir(exist_ok=True)
         with tempfile.TemporaryDirectory(dir=ROOT / "results") as tmp:
             for layers in BAR_LAYERS if "bar" in scenes else ():
+                paper = kept_paper_row(args, kept.get("bar", []), "layers", layers)
                 for energy in (None, BAR_ENERGY):
+                    if energy is None and paper is not None:
+                        results["bar"].append(paper)
+                        continue
                     extra = [] if energy is None else ["--fracture-energy", str(energy)]
                     out = Path(tmp) / f"bar-{layers}-{energy}"
                     rows, summary, wall = run("weak_layer_bar.py", ["--layers", str(layers), *extra], out)
                     results["bar"].append(measure_bar(layers, energy, rows, summary, wall))
                     print(results["bar"][-1], flush=True)
             for nodes in DEMO_NODES if "demo" in scenes else ():
+                paper = kept_paper_row(args, kept.get("demo", []), "nodes", list(nodes))
                 for energy in (None, DEMO_ENERGY):
+                    if energy is None and paper is not None:
+                        results["demo"].append(paper)
+                        continue
                     extra = ["--end-force", "0.9"] if energy is None else ["--fracture-energy", str(energy)]
                     out = Path(tmp) / f"demo-{'x'.join(map(str, nodes))}-{energy}"
                     rows, summary, wall = run("demo_notched_tension.py", ["--nodes", *map(str, nodes),
@@ -191,12 +199,17 @@ def render(results: dict, docs: Path) -> None:
               "cell size (the bar's layer halves with each halving of h; the demo's falls with h), as the "
               "crack band argument says: a band one cell wide dissipates the law's energy density times "
               "its width.",
-              "- With G_f the energy per crack area depends much less on the mesh, but it is not constant: "
-              "the branch before each bond's peak is the paper's on every mesh, so a band still dissipates "
-              "h × its pre-peak energy density on top of the stretched part, and the mode I paths of these "
-              "scenes are not the triaxial tension the stretch is calibrated on, so the energy per area is "
-              "G_f times a path factor Π plus a term linear in h (docs/design.md §3: under uniaxial strain "
-              "Π = 0.32, the bar's layer closed form above). The second part vanishes as h falls.",
+              "- With G_f the energy per crack area depends much less on the mesh, but it is not exactly "
+              "constant: the branch before each bond's onset is the paper's on every mesh, so a band still "
+              "dissipates h × that energy density on top of the stretched part, and the mode I paths of "
+              "these scenes are not the triaxial tension the stretch is calibrated on, so the energy per "
+              "area is G_f times a path factor Π plus a term linear in h (docs/design.md §3: under "
+              "uniaxial strain Π = 0.37 and the term nearly cancels, the bar's layer closed form above).",
+              "- The stretch starts at the onset m = 4 on each bond's falling branch, past the bond's peak "
+              "(docs/design.md §3, `--band-onset`): the bonds of a cell are on the paper's branch until the "
+              "cell has peaked, so the peak force is the paper law's on the bar and moves little with the "
+              "mesh; started at the bonds' peaks, the stretch raised the bar's peak force by 17–20 % and "
+              "the bulk of the demo dissipated more the finer its mesh.",
               "- A run marked `forced at` went through those steps by the last resort of load control "
               "(explicit breaking or a secant jump, `unstable_steps` in its summary): its dissipated "
               "energy counts the energy a jump released at once and is not comparable. Which paths need "
