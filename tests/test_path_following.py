@@ -90,9 +90,10 @@ def test_traced_points_lie_on_the_closed_form_through_the_snap_back(law, request
 def test_dissipated_energy_is_the_layer_and_rest_energy(law, request):
     """The accumulated dissipation (Σ of the steps' ½(R₀λ − λ₀R)) equals the closed form's
     A (h D_w + (L − h) D_r) at the last state within 2 % (the trapezoidal work of each step; measured
-    0.3 % for the paper's law, 1.2 % with the crack band, whose long tail the last steps cross in
-    larger strides: without the cap of Δτ at half the stored energy, docs/design.md §8, its last step
-    overshoots to 2.5 %), and it grows monotonically: every step dissipates, none restores energy."""
+    0.3 % for the paper's law and 0.26 % with the crack band, whose long tail the last steps cross in
+    larger strides; with the band stretched from the bonds' peaks, `--band-onset 1`, 1.2 %, and 2.5 %
+    without the cap of Δτ at half the stored energy, docs/design.md §8), and it grows monotonically:
+    every step dissipates, none restores energy."""
     (_, rows, _), closed_form = (request.getfixturevalue(name) for name in LAWS[law])
     total = column(rows, "dissipation_total")
     expected = closed_form.dissipation_at(float(rows[-1]["force"]))
