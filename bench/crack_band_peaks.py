@@ -35,10 +35,12 @@ def measure_case1(nodes, energy: float | None, out: Path) -> dict:
     extra = [] if energy is None else ["--fracture-energy", str(energy)]
     argv = ["--nodes", *map(str, nodes), "--control", "displacement", "--end-force", "0.9", *extra]
     summary, wall = run_case("two_horizontal_cracks.py", argv, out, ranks=2, exit_codes=(0, 3))
-    force = [abs(float(r["force"])) for r in history(out)]
+    rows = history(out)
+    force = [abs(float(r["force"])) for r in rows]
     return {"nodes": list(nodes), "h": 1.0 / (nodes[2] - 1), "fracture_energy": energy,
             "end": summary.get("end") or "exit 3", "steps": summary["steps"], "wall_s": wall,
-            "peak": max(force, default=float("nan"))}
+            "peak": max(force, default=float("nan")),
+            "stiffness": force[0] / abs(float(rows[0]["displacement"])) if rows else float("nan")}
 
 
 def measure_hydraulic(nodes, energy: float | None, out: Path) -> dict:
@@ -72,6 +74,11 @@ def render(results: dict, docs: Path) -> None:
             chosen = [r["peak"] for r in rows if r["fracture_energy"] == energy]
             name = "paper's law" if energy is None else f"G_f = {energy:g} J/m²"
             lines.append(f"\nSpread over the meshes, {name}: {100 * spread(chosen):.1f} %.")
+        stiffness = [r["stiffness"] for r in rows if r["fracture_energy"] is not None and "stiffness" in r]
+        if stiffness:
+            lines.append("\nThe elastic stiffness F/u of the first (linear) step on the same meshes, "
+                         f"{', '.join(f'{1e-9 * k:.4g}' for k in stiffness)} GN/m, spreads "
+                         f"{100 * spread(stiffness):.1f} %: the discretisation error before any softening.")
         lines.append("")
     (docs / "crack_band_peaks.md").write_text("\n".join(lines))
 
