@@ -76,8 +76,8 @@ def test_opening_is_the_most_tensile_principal_direction():
 
 def test_a_mesh_too_thick_for_the_fracture_energy_is_refused_naming_the_option():
     """One 1 m cube split in five tetrahedra: four corner ones 1/√3 m thick and the central regular one
-    (edge √2 m), whose opposite edges are 1 m apart. G_f = 10 J/m² over either is below the 1001 J/m³
-    the paper's bonds dissipate before their peak: refused when the law is built, naming
+    (edge √2 m), whose opposite edges are 1 m apart. G_f = 10 J/m² over either is below the 1621 J/m³
+    the paper's bonds dissipate before the band's default onset: refused when the law is built, naming
     fracture-energy, the thickest cell allowed (G_f over that density) and the mesh's thickest, 1 m."""
     pre = vmib.separation_energy(30.5e9, 0.2, 0.105e-3, 0.15, 4.0, part="pre")
     domain = box_mesh(MPI.COMM_WORLD, (1.0, 1.0, 1.0), (2, 2, 2))

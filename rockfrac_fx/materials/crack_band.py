@@ -1,6 +1,6 @@
 """The crack band of the VMIB law (`--fracture-energy`): the width of each cell across its crack and the
-stretch β of its bonds' post-peak branch that makes a band of such cells dissipate G_f per unit crack
-area (docs/design.md §3).
+stretch β of its bonds' branch past the band's onset that makes a band of such cells dissipate G_f per
+unit crack area (docs/design.md §3).
 
 The width h_e of a cell is its extent along its opening direction, the most tensile principal direction
 of its strain, taken at each committed state until one of the cell's bonds passes its peak and frozen
@@ -23,7 +23,7 @@ from rockfrac_fx.validate import ParameterError
 
 BETA_MIN = 0.05
 """The smallest stretch a cell gets: a cell thicker across its opening than G_f allows (β ≤ 0: it
-dissipates more than G_f / h_e before its bonds peak) softens 20× steeper than the paper's law instead
+dissipates more than G_f / h_e before the onset) softens 20× steeper than the paper's law instead
 of not at all; it dissipates more than G_f per unit crack area (our choice; counted, and warned of)."""
 
 
@@ -62,7 +62,7 @@ class CrackBand:
     def __init__(self, domain, fracture_energy: float, stretch_of, strength_scale, pre_density):
         """stretch_of(h, cells) -> β of `cells` at widths h (`vmib.crack_band_stretch` with the cells'
         strength); pre_density(scale) the energy density a bond law of that strength scale dissipates
-        before its peak (for the refusal). Refuses (ParameterError, collective) a mesh with a cell too
+        before the band's onset (for the refusal). Refuses (ParameterError, collective) a mesh with a cell too
         thick in every direction for G_f."""
         self.comm = domain.comm
         self.n_owned = compat.owned_cells(domain)
@@ -78,7 +78,8 @@ class CrackBand:
             largest = fracture_energy / pre_density(float(np.max(strength_scale)))
             raise ParameterError(f"fracture-energy = {fracture_energy:g} J/m²: only cells under "
                                  f"{largest:.4g} m thick can dissipate it (a thicker one dissipates more "
-                                 f"before its bonds peak); the thickest cell is {coarsest:.4g} m thick (its "
+                                 f"before its bonds' stretch starts); the thickest cell is {coarsest:.4g} m "
+                                 "thick (its "
                                  "smallest extent): refine the mesh or raise the fracture energy")
         self.stretch = fem.Function(compat.dg0_space(domain), name="crack_band_stretch")
         self.clamped = np.zeros(len(self.width), dtype=bool)

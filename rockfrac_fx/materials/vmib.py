@@ -206,7 +206,7 @@ def history_measures(eps, rule: SphereRule, eps_t, eps_c, c, n, stretch=None,
 
 def ray_peak_ratios(eps, rule: SphereRule, eps_t, eps_c, c, n) -> ufl.core.expr.Expr:
     """UFL vector of (A + 2B)/q_pk per direction: ≥ 1 once the bond's force along the ray through the
-    strain has peaked (the crack band's onset, `band_integrity`)."""
+    strain has peaked (≥ m past the crack band's onset, `band_integrity`)."""
     values = []
     for xi in rule.directions:
         normal, shear = bond_parts(*bond_kinematics(eps, xi), eps_t, eps_c, n)
@@ -310,12 +310,13 @@ class VMIB:
     this value: 0.01 (default) a fully softened bond; exp(−1/n) ≈ 0.78 the bond's peak, so the crack
     takes over before the cell softens (more robust where softening cells make Newton stall).
     fracture_energy: G_f [J/m²] of the crack band (None: the paper's law, unchanged): each bond's branch
-    past its ray peak is stretched along its ray (`band_integrity`; the history is then the bonds'
-    damage) so that a cell dissipates G_f / h_e to full separation under equal triaxial tension, h_e
+    past the onset `band_onset` on its ray (m ≥ 1, m = 1 its ray peak) is stretched along its ray
+    (`band_integrity`; the history is then the bonds' damage) so that a cell dissipates G_f / h_e to
+    full separation under equal triaxial tension, h_e
     the cell's extent along its opening direction (`materials.crack_band`: followed until the cell's
     first bond peaks, then frozen; without the history, irreversible=False, the cell's width); β < 1
     steepens it. A mesh with a cell too thick for G_f in every direction (G_f / width at or below the
-    energy its bonds dissipate before their peak, which no stretch changes) is refused when the law is
+    energy its bonds dissipate before the onset, which no stretch changes) is refused when the law is
     built.
     assembly: one of ASSEMBLIES (docs/vmib_assembly.md measures both).
     """
