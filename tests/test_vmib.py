@@ -319,6 +319,25 @@ def test_crack_band_stretches_the_post_peak_energy_of_every_bond(path, max_strai
     assert band["dissipated_energy"][-1] == pytest.approx(expected, rel=1e-4)
 
 
+def test_crack_band_onset_keeps_the_paper_peak_under_uniaxial_stress():
+    """At the paper law's peak under uniaxial stress (bazant-oh-21) the bond along the pull is past its
+    own peak (ray ratio 3.1) but short of the default onset m = 4: the crack band's curve is the
+    paper's up to there, so its peak stress is the paper's to round-off on any cell size (1e-12;
+    docs/design.md §3). Stretched from the bonds' peaks (m = 1) that bond holds its force up and the
+    peak rises with refinement: at h = 0.00625 m more than 5 % over the paper's by 2 ε_t (measured
+    8.5 %; its peak, 10.7 % over, comes at 3.4 ε_t)."""
+    paper = drive(vmib_point(PARAMS, "bazant-oh-21"), "uniaxial-stress", 2 * PARAMS.eps_t, 40)
+    peak = max(paper["stress"])
+    assert paper["stress"][-1] < peak                  # the path passes the peak
+    for size in (0.05, 0.00625):
+        band = drive(vmib_point(PARAMS, "bazant-oh-21", fracture_energy=100.0, element_size=size),
+                     "uniaxial-stress", 2 * PARAMS.eps_t, 40)
+        assert max(band["stress"]) == pytest.approx(peak, rel=1e-12)
+    early = drive(vmib_point(PARAMS, "bazant-oh-21", fracture_energy=100.0, element_size=0.00625,
+                             band_onset=1.0), "uniaxial-stress", 2 * PARAMS.eps_t, 40)
+    assert max(early["stress"]) > 1.05 * peak
+
+
 def test_crack_band_refuses_a_cell_too_coarse_for_the_fracture_energy():
     """A cell whose pre-peak energy alone exceeds G_f / h cannot dissipate G_f: refused, naming the
     option and the largest size (G_f over the pre-peak energy density)."""
