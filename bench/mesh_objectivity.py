@@ -20,7 +20,8 @@ ranks, with the paper's law and with a fracture energy G_f:
   than the law does): its peak force and, with G_f, its dissipated energy over the crack area it grew.
   The paper's law is run only to just past its peak (`--end-force 0.9`): traced cell by cell its
   snap-backs take ~500 steps on 7×7×13 nodes and more on finer meshes, and its energy per area is the
-  bar's story (halved with h).
+  bar's story (halved with h). Its first peak is its highest: on 9×9×17 nodes, run on over 206 steps
+  to 55 % of it, the force never came back above 95 % of it (2026-12-16).
 
 The table gives the peak force, the dissipated energy and the energy per crack area on each mesh and
 their spread (max/min − 1) over the meshes; the figure plots them against the cell size.
