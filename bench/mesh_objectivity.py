@@ -121,9 +121,12 @@ def measure_demo(nodes, energy: float | None, rows: list[dict], summary: dict, w
     area0 = float(rows[0]["crack_area"]) if rows else 0.0
     grown = float(rows[-1]["crack_area"]) - area0 if rows else float("nan")
     total = float(rows[-1]["dissipation_total"]) if rows else float("nan")
-    to_separation = energy is not None          # the paper's law is stopped just past its peak
+    # the paper's law is stopped just past its peak; a crack band run stopped before separation (exit 3,
+    # or killed for time) has no energy per crack area either
+    to_separation = energy is not None and summary.get("end") == "separated"
     return {"nodes": list(nodes), "h": 0.2 / (nodes[2] - 1), "fracture_energy": energy,
-            "end": end_of(summary) if to_separation else "past the peak", "steps": len(rows), "wall_s": wall,
+            "end": end_of(summary) if energy is not None else "past the peak", "steps": len(rows),
+            "wall_s": wall,
             "peak_force": max(abs(float(r["force"])) for r in rows) if rows else float("nan"),
             "dissipation": total, "crack_area_grown": grown,
             "dissipation_per_area": total / grown if to_separation and grown > 0 else None}
@@ -193,7 +196,8 @@ def render(results: dict, docs: Path) -> None:
         energies = [r["dissipation_per_area"] for r in rows if r["dissipation_per_area"] is not None]
         lines.append(f"\nSpread over the meshes, {'paper' if energy is None else 'G_f'}: peak force "
                      f"{100 * spread(r['peak_force'] for r in rows):.1f} %"
-                     + (f", energy per crack area {100 * spread(energies):.1f} %." if energies else "."))
+                     + (f", energy per crack area {100 * spread(energies):.1f} % (over the "
+                        f"{len(energies)} run to separation)." if energies else "."))
     lines += ["", "![against the cell size](mesh_objectivity.png)", "",
               "## Reading", "",
               "- With the paper's law the energy a crack dissipates per unit area is proportional to the "
