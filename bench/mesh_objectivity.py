@@ -162,6 +162,7 @@ def render(results: dict, docs: Path) -> None:
     axes[2].set(xlabel="cell height h [m]", ylabel="dissipated energy / grown crack area [J/m²]",
                 title="notched demo block")
     for ax in axes:
+        ax.set_ylim(bottom=0.0)            # a spread reads as a ratio, not as a zoomed-in slope
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(docs / "mesh_objectivity.png", dpi=110)
