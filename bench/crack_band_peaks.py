@@ -80,7 +80,30 @@ def render(results: dict, docs: Path) -> None:
                          f"{', '.join(f'{1e-9 * k:.4g}' for k in stiffness)} GN/m, spreads "
                          f"{100 * spread(stiffness):.1f} %: the discretisation error before any softening.")
         lines.append("")
+    lines += reading(results.get("case1", []))
     (docs / "crack_band_peaks.md").write_text("\n".join(lines))
+
+
+def reading(case1: list[dict]) -> list[str]:
+    """What case 1's rows say: with the band's onset past the bonds' peaks (docs/design.md §3) its peak
+    is the paper law's on each mesh, so the band cannot make it mesh-objective."""
+    paper = {tuple(r["nodes"]): r["peak"] for r in case1 if r["fracture_energy"] is None}
+    ratios = [r["peak"] / paper[tuple(r["nodes"])] - 1 for r in case1
+              if r["fracture_energy"] is not None and tuple(r["nodes"]) in paper]
+    if not ratios:
+        return []
+    return ["## Reading", "",
+            f"- Case 1's peak with G_f is the paper law's on each mesh to within "
+            f"{100 * max(map(abs, ratios)):.1f} %: the peak comes two or three steps after the first cells "
+            "at the flaw tips soften, before any bond there has reached the band's onset (m = 4 on its "
+            "falling branch, docs/design.md §3), and the crack runs from there. A peak that comes at "
+            "initiation is set by the strength the flaw tip's cells see, which rises as the cells shrink "
+            "into the tip's stress concentration, not by the energy the band dissipates after it; so the "
+            "crack band leaves it as mesh-dependent as the paper's law. Stretched from the bonds' peaks "
+            "(`--band-onset 1`) the band acted before the peak and the spread was 17.7 % on these meshes "
+            "(2026-12-16), at the price of raising every cell's peak stress with 1/h (docs/design.md §3). "
+            "Objective initiation needs the tip resolved over the process zone, or a stretch that starts "
+            "when a cell itself peaks (not built).", ""]
 
 
 def main() -> None:
