@@ -149,7 +149,10 @@ def reference(args: argparse.Namespace, points: int = 4000) -> Reference:
     """The scene's closed form: the weak layer on its uniaxial-strain curve σ(ε_w) (to 8 ε_t: past
     full separation), the rest at the same σ on its loading branch up to the layer's peak σ_max, then
     on the secant from there: ε_r = ε_r(σ_max) σ/σ_max. u = h ε_w + (L − h) ε_r, F = A σ, and
-    D = A (h D_w(ε_w) + (L − h) D_r(ε_r,max)): the rest dissipates too, before the layer peaks."""
+    D = A (h D_w(ε_w) + (L − h) D_r(ε_r,max)): the rest dissipates too, before the layer peaks. With the
+    crack band's onset past the bonds' peaks (docs/design.md §3) the layer's curve peaks, dips and rises
+    once more before its highest peak; the rest, below its own peak there, is kept on its loading
+    branch through the dip instead of its secant."""
     p, h, area, weak = VMIBParameters(), L / args.layers, SIDE**2, weak_parameters(args)
     ew, sw = _strain_curve(weak, args, separation_strain(weak, args) * p.eps_t, points)
     er, sr = _strain_curve(p, args, 1.5 * p.eps_t, points)
