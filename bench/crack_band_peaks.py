@@ -103,7 +103,12 @@ def reading(case1: list[dict]) -> list[str]:
             "(`--band-onset 1`) the band acted before the peak and the spread was 17.7 % on these meshes "
             "(2026-12-16), at the price of raising every cell's peak stress with 1/h (docs/design.md §3). "
             "Objective initiation needs the tip resolved over the process zone, or a stretch that starts "
-            "when a cell itself peaks (not built).", ""]
+            "when a cell itself peaks (not built).",
+            "- The hydraulic breakdown pressure is the highest before the first growth beyond the flaws: "
+            "an initiation too, at the flaws' rims. With G_f it spreads less than with the paper's law, "
+            "but it too falls on the finest mesh. The same runs with `--band-onset 1` gave 6.80 / 6.52 / "
+            "5.67 MPa (19.8 %; 2026-12-16). The flaws' sections, rounded to whole cells, cover 0.796 / "
+            "0.833 / 0.868 m² of the discs' 0.848 m² on the three meshes.", ""]
 
 
 def main() -> None:
