@@ -92,23 +92,30 @@ def reading(case1: list[dict]) -> list[str]:
               if r["fracture_energy"] is not None and tuple(r["nodes"]) in paper]
     if not ratios:
         return []
-    return ["## Reading", "",
-            f"- Case 1's peak with G_f is the paper law's on each mesh to within "
-            f"{100 * max(map(abs, ratios)):.1f} %: the peak comes two or three steps after the first cells "
-            "at the flaw tips soften, before any bond there has reached the band's onset (m = 4 on its "
-            "falling branch, docs/design.md §3), and the crack runs from there. A peak that comes at "
-            "initiation is set by the strength the flaw tip's cells see, which rises as the cells shrink "
-            "into the tip's stress concentration, not by the energy the band dissipates after it; so the "
-            "crack band leaves it as mesh-dependent as the paper's law. Stretched from the bonds' peaks "
-            "(`--band-onset 1`) the band acted before the peak and the spread was 17.7 % on these meshes "
-            "(2026-12-16), at the price of raising every cell's peak stress with 1/h (docs/design.md §3). "
-            "Objective initiation needs the tip resolved over the process zone, or a stretch that starts "
-            "when a cell itself peaks (not built).",
-            "- The hydraulic breakdown pressure is the highest before the first growth beyond the flaws: "
-            "an initiation too, at the flaws' rims. With G_f it spreads less than with the paper's law, "
-            "but it too falls on the finest mesh. The same runs with `--band-onset 1` gave 6.80 / 6.52 / "
-            "5.67 MPa (19.8 %; 2026-12-16). The flaws' sections, rounded to whole cells, cover 0.796 / "
-            "0.833 / 0.868 m² of the discs' 0.848 m² on the three meshes.", ""]
+    return ["## Reading", "", "- " + " ".join(CASE1_READING.split()).format(
+        within=100 * max(map(abs, ratios))), "- " + " ".join(HYDRAULIC_READING.split()), ""]
+
+
+CASE1_READING = """
+Case 1's peak with G_f is the paper law's on each mesh to within {within:.1f} %: the peak comes one to
+three load steps after the first cells at the flaw tips soften (2026-12-16: first damaged cells at steps
+27 / 23 / 20, peaks at 29 / 27 / 21), so the band, which changes a bond's branch only past its onset
+(m = 4, docs/design.md §3), has barely acted by then, and the crack runs from there. A peak that comes
+at initiation is set by the strength the flaw tip's cells see, which rises as the cells shrink into the
+tip's stress concentration, not by the energy the band dissipates after it; so the crack band leaves it
+as mesh-dependent as the paper's law. Stretched from the bonds' peaks (`--band-onset 1`) the band acted
+before the peak and the spread was 17.7 % on these meshes (2026-12-16), at the price of raising every
+cell's peak stress with 1/h (docs/design.md §3). Objective initiation needs the tip resolved over the
+process zone, or a stretch that starts when a cell itself peaks (not built).
+"""
+
+HYDRAULIC_READING = """
+The hydraulic breakdown pressure is the highest before the first growth beyond the flaws: an initiation
+too, at the flaws' rims. With G_f it spreads less than with the paper's law, but it too falls on the
+finest mesh. The same runs with `--band-onset 1` gave 6.80 / 6.52 / 5.67 MPa (19.8 %; 2026-12-16). The
+flaws' sections, rounded to whole cells, cover 0.796 / 0.833 / 0.868 m² of the discs' 0.848 m² on the
+three meshes.
+"""
 
 
 def main() -> None:
