@@ -79,8 +79,7 @@ class CrackBand:
             raise ParameterError(f"fracture-energy = {fracture_energy:g} J/m²: only cells under "
                                  f"{largest:.4g} m thick can dissipate it (a thicker one dissipates more "
                                  f"before its bonds' stretch starts); the thickest cell is {coarsest:.4g} m "
-                                 "thick (its "
-                                 "smallest extent): refine the mesh or raise the fracture energy")
+                                 "thick (its smallest extent): refine the mesh or raise the fracture energy")
         self.stretch = fem.Function(compat.dg0_space(domain), name="crack_band_stretch")
         self.clamped = np.zeros(len(self.width), dtype=bool)
         self._set(all_cells, self.width)

@@ -121,11 +121,12 @@ def bond_exponent(eps_n, gamma, eps_t, eps_c, n):
 
 
 BAND_ONSET = 4.0
-MAX_BAND_ONSET = 16.0      # past it (n = 4) the stretch acts on under 0.5 % of a normal bond's energy
 """The crack band's onset m on a bond's ray (`band_integrity`): the stretch starts where the bond's
 log-slope −d ln f / d ln t = c n (A tⁿ + 2B t²ⁿ) reaches m, m = 1 being the ray peak. m = 4 (the ray
 force down to 67 % of its peak on a normal bond) leaves every bond on the paper's branch until its
-cell's stress has peaked on the uniaxial paths (docs/design.md §3), so the crack band moves no peak."""
+cell's stress has peaked on the uniaxial paths (docs/design.md §3): the band leaves the cell's peak
+stress the paper's there."""
+MAX_BAND_ONSET = 16.0      # past it (n = 4) the stretch acts on under 0.5 % of a normal bond's energy
 
 
 def peak_exponent(c, n):
