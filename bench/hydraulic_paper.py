@@ -14,33 +14,17 @@ breakdown marked, and the crack surface coloured by the step that cut each secti
 
 from __future__ import annotations
 
-import argparse
 import json
-import shutil
 import sys
 from pathlib import Path
 
 import numpy as np
-from case_runs import ROOT, history, run_budgeted
+import paper_runs
+from case_runs import ROOT, history
+from paper_runs import crack_panel, keep_run_files, polygons_and_steps
 
 RESULTS = ROOT / "bench" / "results"
 RUN_ARGS = ["--control", "volume", "--checkpoint-every", "10"]
-
-
-def polygons_and_steps(out: Path) -> tuple[list[np.ndarray], np.ndarray]:
-    """The sections of the run's last crack file and the step that cut each: its `cut_step` cell data,
-    or, in a file written without it, the first crack file whose sections include its centroid."""
-    from rockfrac_fx.output import read_crack_polygons, read_crack_sections
-
-    files = sorted((int(p.stem.split("_")[-1]), p) for p in (out / "cracks").glob("crack_*.vtp"))
-    polygons, steps = read_crack_polygons(files[-1][1])
-    if steps is not None:
-        return polygons, steps
-    first: dict[tuple, int] = {}
-    for step, path in files:
-        for key in map(tuple, np.round(read_crack_sections(path)[0], 9)):
-            first.setdefault(key, step)
-    return polygons, np.array([first[tuple(k)] for k in np.round([p.mean(axis=0) for p in polygons], 9)])
 
 
 def analyse(out: Path, docs: Path) -> dict:
@@ -65,10 +49,7 @@ def analyse(out: Path, docs: Path) -> dict:
     }
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "hydraulic_paper.json").write_text(json.dumps(result, indent=1))
-    keep = RESULTS / "hydraulic_paper"
-    keep.mkdir(exist_ok=True)
-    for name in ("history.csv", "summary.json"):
-        shutil.copy(out / name, keep / name)
+    keep_run_files(out, RESULTS / "hydraulic_paper")
     figure(num, first, peak, *polygons_and_steps(out), docs / "hydraulic_paper.png")
     return result
 
@@ -78,7 +59,6 @@ def figure(num: dict, first: int | None, peak: int, polygons, steps, path: Path)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     fig = plt.figure(figsize=(12, 5))
     ax = fig.add_subplot(1, 2, 1)
@@ -90,43 +70,15 @@ def figure(num: dict, first: int | None, peak: int, polygons, steps, path: Path)
             label=f"peak pressure (step {int(num['step'][peak])})")
     ax.set(xlabel="injected volume [cm³]", ylabel="fluid pressure [MPa]", title="pressure against volume")
     ax.legend(fontsize=8)
-    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
-    cmap = plt.get_cmap("viridis")
-    grown = steps > 0
-    norm = plt.Normalize(*(steps[grown].min(), steps[grown].max()) if grown.any() else (0, 1))
-    colours = [(0.8, 0.8, 0.8, 1.0) if s <= 0 else cmap(norm(s)) for s in steps]
-    ax3.add_collection3d(Poly3DCollection(polygons, facecolors=colours, edgecolors=(0.4, 0.4, 0.4, 0.3),
-                                          linewidths=0.2))
-    points = np.concatenate(polygons) if polygons else np.zeros((1, 3))
-    lo, hi = points.min(axis=0) - 0.02, points.max(axis=0) + 0.02
-    ax3.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]), xlabel="x [m]",
-            ylabel="y (well) [m]", zlabel="z [m]", title=f"crack: flaws grey, {int(grown.sum())} grown "
-                                                          "sections by the step that cut them")
-    ax3.set_box_aspect(tuple(hi - lo))
-    ax3.view_init(elev=15, azim=-25)
-    mappable = plt.cm.ScalarMappable(cmap=cmap, norm=norm)
-    fig.colorbar(mappable, ax=ax3, shrink=0.6, label="step cut")
+    crack_panel(fig, 2, polygons, steps, ("x [m]", "y (well) [m]", "z [m]"), (15, -25))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
-    p.add_argument("--runs-dir", default=str(ROOT / "results" / "hydraulic_paper"),
-                   help="run into DIR/run (checkpointed; it must not exist yet), then analyse it")
-    p.add_argument("--budget", type=float, default=3600.0, help="wall-time budget of the run [s]")
-    p.add_argument("--analyse", default=None, help="analyse this run directory only")
-    p.add_argument("--docs", default=str(ROOT / "docs"))
-    args = p.parse_args(argv)
-    out = Path(args.analyse) if args.analyse else Path(args.runs_dir) / "run"
-    if args.analyse is None:
-        if out.exists():
-            p.error(f"--runs-dir: {out} exists (a run writes a fresh directory)")
-        code, wall = run_budgeted("hydraulic_fractures.py", RUN_ARGS, out, args.budget)
-        print(f"run: exit {code} after {wall:.0f} s", flush=True)
-    print(json.dumps(analyse(out, Path(args.docs)), indent=1))
-    return 0
+    return paper_runs.main(argv, __doc__, "hydraulic_fractures.py", RUN_ARGS,
+                           ROOT / "results" / "hydraulic_paper", analyse)
 
 
 if __name__ == "__main__":

@@ -17,9 +17,11 @@ the solves alternated over REPEATS rounds, medians (`measure_step`):
 
 Read from the other benchmarks' results: `jacobian_ns_per_cell_direction` (bench/vmib_assembly.py,
 the default rule, the default assembly). `paper_case_wall_s` and `hydraulic_paper_wall_s` hold what is
-known of whole runs at the paper's mesh: none has been run to its end on this machine, so each is a
-lower bound, marked `extrapolated: true` with its basis (the pre-peak cost per step times the paper's
-step count: the post-peak path takes more steps, docs/path_following.md).
+known of whole runs at the paper's mesh: none has been run to its end on this machine, so each is
+marked `extrapolated: true` with its basis: for case 1 the run of bench/case1_paper.py where there is
+one (its growth rate extrapolated to separation), else the pre-peak cost per step times the paper's
+step count (a lower bound: the post-peak path takes more steps, docs/path_following.md); for the
+hydraulic case bench/hydraulic_paper.py's run.
 """
 
 from __future__ import annotations
@@ -109,6 +111,22 @@ def run_measure(ranks: int) -> dict:
 HYDRAULIC_PAPER_STEPS = 142     # the paper's
 
 
+def case1_paper() -> dict | None:
+    """Case 1's `paper_case_wall_s` from bench/results/case1_paper.json (bench/case1_paper.py), or None
+    where it has not been run: the run's wall time if it separated, else its extrapolation."""
+    path = RESULTS / "case1_paper.json"
+    if not path.exists():
+        return None
+    run = json.loads(path.read_text())
+    if run["end"] == "separated":
+        return {"wall_s": run["wall_s"], "extrapolated": False, "basis": "the whole run, 2 ranks"}
+    if run["extrapolation"] is None:
+        return None
+    return {"wall_s": run["wall_s"] + run["extrapolation"]["wall_s"], "extrapolated": True,
+            "basis": f"the run reached step {run['steps']} in {run['wall_s']:.0f} s (2 ranks, dissipation "
+                     f"control), then {run['extrapolation']['basis']}"}
+
+
 def hydraulic_paper() -> dict | None:
     """`hydraulic_paper_wall_s` from bench/results/hydraulic_paper.json (bench/hydraulic_paper.py), or
     None where it has not been run: the run's wall time if it completed, else an extrapolated lower
@@ -134,6 +152,8 @@ def main() -> None:
     if args.known:
         summary = json.loads((RESULTS / "summary.json").read_text())
         summary["hydraulic_paper_wall_s"] = hydraulic_paper()
+        summary["paper_case_wall_s"]["two_horizontal_cracks"] = (
+            case1_paper() or summary["paper_case_wall_s"]["two_horizontal_cracks"])
         (RESULTS / "summary.json").write_text(json.dumps(summary, indent=1))
         return
     if args.measure_step:
@@ -155,7 +175,7 @@ def main() -> None:
         "jacobian_ns_per_cell_direction_form": per["form"],
         "speedup_2_ranks": solves[lag]["wall_s"] / two["solves"][lag]["wall_s"],
         "pc_lag_step_ratio": solves[str(ONCE_PER_SOLVE)]["cpu_s"] / solves["1"]["cpu_s"],
-        "paper_case_wall_s": {"two_horizontal_cracks": {
+        "paper_case_wall_s": {"two_horizontal_cracks": case1_paper() or {
             "wall_s": two["solves"][lag]["wall_s"] * PAPER_STEPS, "extrapolated": True,
             "basis": f"lower bound: the pre-peak step on 2 ranks × the paper's {PAPER_STEPS} steps"}},
         "hydraulic_paper_wall_s": hydraulic_paper(),

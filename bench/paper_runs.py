@@ -1,0 +1,86 @@
+"""Shared by the paper-size benchmarks (bench/hydraulic_paper.py, bench/case1_paper.py): a run's crack
+sections with the step that cut each, the crack panel of their figures, and the copy of a run's
+history and summary kept beside its results."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+
+def polygons_and_steps(out: Path) -> tuple[list[np.ndarray], np.ndarray]:
+    """The sections of the run's last crack file and the step that cut each: its `cut_step` cell data,
+    or, in a file written without it, the first crack file whose sections include its centroid."""
+    from rockfrac_fx.output import read_crack_polygons, read_crack_sections
+
+    files = sorted((int(p.stem.split("_")[-1]), p) for p in (out / "cracks").glob("crack_*.vtp"))
+    polygons, steps = read_crack_polygons(files[-1][1])
+    if steps is not None:
+        return polygons, steps
+    first: dict[tuple, int] = {}
+    for step, path in files:
+        for key in map(tuple, np.round(read_crack_sections(path)[0], 9)):
+            first.setdefault(key, step)
+    return polygons, np.array([first[tuple(k)] for k in np.round([p.mean(axis=0) for p in polygons], 9)])
+
+
+def crack_panel(fig, position: int, polygons, steps, labels: tuple[str, str, str], view: tuple[float, float]):
+    """A 3D panel of the crack in `fig` (subplot 1, 2, `position`): the flaws (cut step ≤ 0) grey, the
+    grown sections coloured by the step that cut them; `labels` of the x, y, z axes, `view` (elev, azim)."""
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    ax3 = fig.add_subplot(1, 2, position, projection="3d")
+    cmap = plt.get_cmap("viridis")
+    grown = steps > 0
+    norm = plt.Normalize(*(steps[grown].min(), steps[grown].max()) if grown.any() else (0, 1))
+    colours = [(0.8, 0.8, 0.8, 1.0) if s <= 0 else cmap(norm(s)) for s in steps]
+    ax3.add_collection3d(Poly3DCollection(polygons, facecolors=colours, edgecolors=(0.4, 0.4, 0.4, 0.3),
+                                          linewidths=0.2))
+    points = np.concatenate(polygons) if polygons else np.zeros((1, 3))
+    lo, hi = points.min(axis=0) - 0.02, points.max(axis=0) + 0.02
+    ax3.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]), xlabel=labels[0],
+            ylabel=labels[1], zlabel=labels[2],
+            title=f"crack: flaws grey, {int(grown.sum())} grown sections by the step that cut them")
+    ax3.set_box_aspect(tuple(hi - lo))
+    for axis in (ax3.xaxis, ax3.yaxis, ax3.zaxis):        # a flat crack's thin axis: few ticks
+        axis.set_major_locator(plt.MaxNLocator(4))
+    ax3.view_init(elev=view[0], azim=view[1])
+    fig.colorbar(plt.cm.ScalarMappable(cmap=cmap, norm=norm), ax=ax3, shrink=0.6, label="step cut")
+    return ax3
+
+
+def keep_run_files(out: Path, keep: Path) -> None:
+    """Copy the run's history.csv and summary.json to `keep` (kept in the repository beside the
+    results; the run directory is not)."""
+    keep.mkdir(parents=True, exist_ok=True)
+    for name in ("history.csv", "summary.json"):
+        shutil.copy(out / name, keep / name)
+
+
+def main(argv, doc: str, script: str, run_args: list[str], runs_dir: Path, analyse) -> int:
+    """The command line of a paper-size benchmark: run `cases/<script>` with `run_args` on 2 ranks into
+    --runs-dir/run within --budget seconds (a fresh directory), or take --analyse DIR, then print
+    analyse(run directory, docs directory)."""
+    import argparse
+    import json
+
+    from case_runs import run_budgeted
+
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0], allow_abbrev=False)
+    p.add_argument("--runs-dir", default=str(runs_dir),
+                   help="run into DIR/run (checkpointed; it must not exist yet), then analyse it")
+    p.add_argument("--budget", type=float, default=3600.0, help="wall-time budget of the run [s]")
+    p.add_argument("--analyse", default=None, help="analyse this run directory only")
+    p.add_argument("--docs", default=str(Path(__file__).resolve().parents[1] / "docs"))
+    args = p.parse_args(argv)
+    out = Path(args.analyse) if args.analyse else Path(args.runs_dir) / "run"
+    if args.analyse is None:
+        if out.exists():
+            p.error(f"--runs-dir: {out} exists (a run writes a fresh directory)")
+        code, wall = run_budgeted(script, run_args, out, args.budget)
+        print(f"run: exit {code} after {wall:.0f} s", flush=True)
+    print(json.dumps(analyse(out, Path(args.docs)), indent=1))
+    return 0
