@@ -213,9 +213,9 @@ def render(results: dict, docs: Path) -> None:
               "uniaxial strain Π = 0.37 and the term nearly cancels, the bar's layer closed form above).",
               "- The stretch starts at the onset m = 4 on each bond's falling branch, past the bond's peak "
               "(docs/design.md §3, `--band-onset`): the bonds of a cell are on the paper's branch until the "
-              "cell has peaked, so the peak force is the paper law's on the bar and moves little with the "
-              "mesh; started at the bonds' peaks, the stretch raised the bar's peak force by 17–20 % and "
-              "the bulk of the demo dissipated more the finer its mesh.",
+              "cell has peaked, so the bar's peak force is within 3 % of the paper law's and moves little "
+              "with the mesh; started at the bonds' peaks, the stretch raised the bar's peak force by "
+              "17–20 % and the bulk of the demo dissipated more the finer its mesh.",
               "- A run marked `forced at` went through those steps by the last resort of load control "
               "(explicit breaking or a secant jump, `unstable_steps` in its summary): its dissipated "
               "energy counts the energy a jump released at once and is not comparable. Which paths need "
