@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import paper_runs
 from case_runs import ROOT, history
-from paper_runs import crack_panel, keep_run_files, polygons_and_steps
+from paper_runs import keep_run_files, polygons_and_steps
 
 RESULTS = ROOT / "bench" / "results"
 RUN_ARGS = ["--checkpoint-every", "10"]
@@ -84,32 +84,15 @@ def analyse(out: Path, docs: Path) -> dict:
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "case1_paper.json").write_text(json.dumps(result, indent=1))
     keep_run_files(out, RESULTS / "case1_paper")
-    figure(num, {"first damaged cell": first_damage, "first growth": first_growth, "peak": peak},
-           *polygons_and_steps(out), docs / "case_two_horizontal_cracks_paper.png")
+    marks = [(f"{label} (step {int(num['step'][i])})" if i is not None else label, i, marker, colour)
+             for label, i, marker, colour in (("first damaged cell", first_damage, "o", "gray"),
+                                              ("first growth", first_growth, "s", "darkorange"),
+                                              ("peak", peak, "v", "crimson"))]
+    paper_runs.figure(docs / "case_two_horizontal_cracks_paper.png", 1e3 * num["displacement"],
+                      1e-3 * num["force"], ("top displacement [mm]", "reaction [kN]",
+                                            f"reaction against displacement, {len(rows)} steps"),
+                      marks, *polygons_and_steps(out), ("x [m]", "y [m]", "z [m]"), (20, -60))
     return result
-
-
-def figure(num: dict, marks: dict[str, int | None], polygons, steps, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig = plt.figure(figsize=(12, 5))
-    ax = fig.add_subplot(1, 2, 1)
-    ax.plot(1e3 * num["displacement"], 1e-3 * num["force"], "-", lw=0.8)
-    for (label, index), (marker, colour) in zip(marks.items(), (("o", "gray"), ("s", "darkorange"),
-                                                                 ("v", "crimson")), strict=True):
-        if index is not None:
-            ax.plot(1e3 * num["displacement"][index], 1e-3 * num["force"][index], marker, color=colour,
-                    label=f"{label} (step {int(num['step'][index])})")
-    ax.set(xlabel="top displacement [mm]", ylabel="reaction [kN]",
-           title=f"reaction against displacement, {len(num['step'])} steps")
-    ax.legend(fontsize=8)
-    crack_panel(fig, 2, polygons, steps, ("x [m]", "y [m]", "z [m]"), (20, -60))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def main(argv=None) -> int:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import paper_runs
 from case_runs import ROOT, history
-from paper_runs import crack_panel, keep_run_files, polygons_and_steps
+from paper_runs import keep_run_files, polygons_and_steps
 
 RESULTS = ROOT / "bench" / "results"
 RUN_ARGS = ["--control", "volume", "--checkpoint-every", "10"]
@@ -50,30 +50,13 @@ def analyse(out: Path, docs: Path) -> dict:
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "hydraulic_paper.json").write_text(json.dumps(result, indent=1))
     keep_run_files(out, RESULTS / "hydraulic_paper")
-    figure(num, first, peak, *polygons_and_steps(out), docs / "hydraulic_paper.png")
+    marks = [(f"first growth (step {int(num['step'][first])})" if first is not None else "first growth",
+              first, "s", "darkorange"),
+             (f"peak pressure (step {int(num['step'][peak])})", peak, "v", "crimson")]
+    paper_runs.figure(docs / "hydraulic_paper.png", 1e6 * num["volume_total"], 1e-6 * num["pressure"],
+                      ("injected volume [cm³]", "fluid pressure [MPa]", "pressure against volume"), marks,
+                      *polygons_and_steps(out), ("x [m]", "y (well) [m]", "z [m]"), (15, -25))
     return result
-
-
-def figure(num: dict, first: int | None, peak: int, polygons, steps, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig = plt.figure(figsize=(12, 5))
-    ax = fig.add_subplot(1, 2, 1)
-    ax.plot(1e6 * num["volume_total"], 1e-6 * num["pressure"], "o-", ms=3)
-    if first is not None:
-        ax.plot(1e6 * num["volume_total"][first], 1e-6 * num["pressure"][first], "s", color="darkorange",
-                label=f"first growth (step {int(num['step'][first])})")
-    ax.plot(1e6 * num["volume_total"][peak], 1e-6 * num["pressure"][peak], "v", color="crimson",
-            label=f"peak pressure (step {int(num['step'][peak])})")
-    ax.set(xlabel="injected volume [cm³]", ylabel="fluid pressure [MPa]", title="pressure against volume")
-    ax.legend(fontsize=8)
-    crack_panel(fig, 2, polygons, steps, ("x [m]", "y (well) [m]", "z [m]"), (15, -25))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def main(argv=None) -> int:

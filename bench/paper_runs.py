@@ -52,6 +52,31 @@ def crack_panel(fig, position: int, polygons, steps, labels: tuple[str, str, str
     return ax3
 
 
+def figure(path: Path, x: np.ndarray, y: np.ndarray, axes: tuple[str, str, str],
+           marks: list[tuple[str, int | None, str, str]], polygons, steps, labels: tuple[str, str, str],
+           view: tuple[float, float]) -> None:
+    """The figure of a paper-size run: the load curve y(x) (`axes`: its x and y labels and its title)
+    with `marks` (label, index or None, marker, colour) at its milestones, beside the crack panel
+    (`crack_panel` with `labels` and `view`)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(12, 5))
+    ax = fig.add_subplot(1, 2, 1)
+    ax.plot(x, y, "-", lw=0.9)
+    for label, index, marker, colour in marks:
+        if index is not None:
+            ax.plot(x[index], y[index], marker, color=colour, label=label)
+    ax.set(xlabel=axes[0], ylabel=axes[1], title=axes[2])
+    ax.legend(fontsize=8)
+    crack_panel(fig, 2, polygons, steps, labels, view)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def keep_run_files(out: Path, keep: Path) -> None:
     """Copy the run's history.csv and summary.json to `keep` (kept in the repository beside the
     results; the run directory is not)."""
