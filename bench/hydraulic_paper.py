@@ -2,8 +2,8 @@
 2 ranks: how far a run gets, its cost per step, and its crack in the paper's view.
 
     bin/fx python3 bench/hydraulic_paper.py               # run into results/hydraulic_paper, then analyse
-    bin/fx python3 bench/hydraulic_paper.py --runs-dir D --budget 3600   # run into D/run, then analyse
-    bin/fx python3 bench/hydraulic_paper.py --analyse D/run              # analyse a run directory only
+    bin/fx python3 bench/hydraulic_paper.py --runs-dir D --budget 3600   # into D/hydraulic_fractures
+    bin/fx python3 bench/hydraulic_paper.py --analyse D/hydraulic_fractures   # analyse a run directory only
 
 The run is `cases/hydraulic_fractures.py --control volume --checkpoint-every 10` (the case's defaults
 otherwise: discs of radius 0.15 m, 0.2 m apart, 2e-7 m³ per step, 142 steps), stopped at the budget.
@@ -60,8 +60,8 @@ def analyse(out: Path, docs: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    return paper_runs.main(argv, __doc__, "hydraulic_fractures.py", RUN_ARGS,
-                           ROOT / "results" / "hydraulic_paper", analyse)
+    jobs = {"hydraulic_fractures": ("hydraulic_fractures.py", RUN_ARGS, analyse)}
+    return paper_runs.main(argv, __doc__, jobs, ROOT / "results" / "hydraulic_paper")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
-"""Shared by the paper-size benchmarks (bench/hydraulic_paper.py, bench/case1_paper.py): a run's crack
-sections with the step that cut each, the crack panel of their figures, and the copy of a run's
-history and summary kept beside its results."""
+"""Shared by the paper-size benchmarks (bench/hydraulic_paper.py, bench/paper_cases.py): their command
+line, a run's crack sections with the step that cut each, the crack panel and figure, and the copy of a
+run's history and summary kept beside its results."""
 
 from __future__ import annotations
 
@@ -54,10 +54,11 @@ def crack_panel(fig, position: int, polygons, steps, labels: tuple[str, str, str
 
 def figure(path: Path, x: np.ndarray, y: np.ndarray, axes: tuple[str, str, str],
            marks: list[tuple[str, int | None, str, str]], polygons, steps, labels: tuple[str, str, str],
-           view: tuple[float, float]) -> None:
+           view: tuple[float, float], verticals: list[tuple[str, float]] = ()) -> None:
     """The figure of a paper-size run: the load curve y(x) (`axes`: its x and y labels and its title)
-    with `marks` (label, index or None, marker, colour) at its milestones, beside the crack panel
-    (`crack_panel` with `labels` and `view`)."""
+    with `marks` (label, index or None, marker, colour) at its milestones and dashed lines at
+    `verticals` (label, x: the paper's milestones), beside the crack panel (`crack_panel` with `labels`
+    and `view`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -69,6 +70,8 @@ def figure(path: Path, x: np.ndarray, y: np.ndarray, axes: tuple[str, str, str],
     for label, index, marker, colour in marks:
         if index is not None:
             ax.plot(x[index], y[index], marker, color=colour, label=label)
+    for label, at in verticals:
+        ax.axvline(at, ls="--", lw=0.8, color="k", label=label)
     ax.set(xlabel=axes[0], ylabel=axes[1], title=axes[2])
     ax.legend(fontsize=8)
     crack_panel(fig, 2, polygons, steps, labels, view)
@@ -85,27 +88,39 @@ def keep_run_files(out: Path, keep: Path) -> None:
         shutil.copy(out / name, keep / name)
 
 
-def main(argv, doc: str, script: str, run_args: list[str], runs_dir: Path, analyse) -> int:
-    """The command line of a paper-size benchmark: run `cases/<script>` with `run_args` on 2 ranks into
-    --runs-dir/run within --budget seconds (a fresh directory), or take --analyse DIR, then print
-    analyse(run directory, docs directory)."""
+def main(argv, doc: str, jobs: dict, runs_dir: Path) -> int:
+    """The command line of a paper-size benchmark. `jobs`: name -> (script, run arguments,
+    analyse(run directory, docs directory) -> dict). Runs `cases/<script>` of each --case on 2 ranks into
+    --runs-dir/<name> within --budget seconds each (a fresh directory), or takes --analyse DIR for one
+    case, then prints what analyse returns."""
     import argparse
     import json
 
     from case_runs import run_budgeted
 
     p = argparse.ArgumentParser(description=doc.split("\n\n")[0], allow_abbrev=False)
+    if len(jobs) > 1:
+        p.add_argument("--case", default=",".join(jobs),
+                       help=f"the cases to run (comma-separated, of {', '.join(jobs)})")
     p.add_argument("--runs-dir", default=str(runs_dir),
-                   help="run into DIR/run (checkpointed; it must not exist yet), then analyse it")
-    p.add_argument("--budget", type=float, default=3600.0, help="wall-time budget of the run [s]")
-    p.add_argument("--analyse", default=None, help="analyse this run directory only")
+                   help="run each case into DIR/<case> (checkpointed; a fresh directory), then analyse it")
+    p.add_argument("--budget", type=float, default=3600.0, help="wall-time budget of each run [s]")
+    p.add_argument("--analyse", default=None, help="analyse this run directory (of one case) only")
     p.add_argument("--docs", default=str(Path(__file__).resolve().parents[1] / "docs"))
     args = p.parse_args(argv)
-    out = Path(args.analyse) if args.analyse else Path(args.runs_dir) / "run"
-    if args.analyse is None:
-        if out.exists():
-            p.error(f"--runs-dir: {out} exists (a run writes a fresh directory)")
-        code, wall = run_budgeted(script, run_args, out, args.budget)
-        print(f"run: exit {code} after {wall:.0f} s", flush=True)
-    print(json.dumps(analyse(out, Path(args.docs)), indent=1))
+    names = args.case.split(",") if len(jobs) > 1 else list(jobs)
+    unknown = [n for n in names if n not in jobs]
+    if unknown:
+        p.error(f"--case: {', '.join(unknown)} not of {', '.join(jobs)}")
+    if args.analyse is not None and len(names) != 1:
+        p.error("--analyse: give the one --case whose run it is")
+    for name in names:
+        script, run_args, analyse = jobs[name]
+        out = Path(args.analyse) if args.analyse else Path(args.runs_dir) / name
+        if args.analyse is None:
+            if out.exists():
+                p.error(f"--runs-dir: {out} exists (a run writes a fresh directory)")
+            code, wall = run_budgeted(script, run_args, out, args.budget)
+            print(f"{name}: exit {code} after {wall:.0f} s", flush=True)
+        print(json.dumps(analyse(out, Path(args.docs)), indent=1), flush=True)
     return 0

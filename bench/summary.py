@@ -18,10 +18,10 @@ the solves alternated over REPEATS rounds, medians (`measure_step`):
 Read from the other benchmarks' results: `jacobian_ns_per_cell_direction` (bench/vmib_assembly.py,
 the default rule, the default assembly). `paper_case_wall_s` and `hydraulic_paper_wall_s` hold what is
 known of whole runs at the paper's mesh: none has been run to its end on this machine, so each is
-marked `extrapolated: true` with its basis: for case 1 the run of bench/case1_paper.py where there is
-one (its growth rate extrapolated to separation), else the pre-peak cost per step times the paper's
-step count (a lower bound: the post-peak path takes more steps, docs/path_following.md); for the
-hydraulic case bench/hydraulic_paper.py's run.
+marked `extrapolated: true` with its basis: for each displacement-driven case its run of
+bench/paper_cases.py where there is one (its rate extrapolated to its end), for case 1 without one
+the pre-peak cost per step times the paper's step count (a lower bound: the post-peak path takes more
+steps, docs/path_following.md); for the hydraulic case bench/hydraulic_paper.py's run.
 """
 
 from __future__ import annotations
@@ -111,20 +111,24 @@ def run_measure(ranks: int) -> dict:
 HYDRAULIC_PAPER_STEPS = 142     # the paper's
 
 
-def case1_paper() -> dict | None:
-    """Case 1's `paper_case_wall_s` from bench/results/case1_paper.json (bench/case1_paper.py), or None
-    where it has not been run: the run's wall time if it separated, else its extrapolation."""
-    path = RESULTS / "case1_paper.json"
-    if not path.exists():
-        return None
-    run = json.loads(path.read_text())
-    if run["end"] == "separated":
-        return {"wall_s": run["wall_s"], "extrapolated": False, "basis": "the whole run, 2 ranks"}
-    if run["extrapolation"] is None:
-        return None
-    return {"wall_s": run["wall_s"] + run["extrapolation"]["wall_s"], "extrapolated": True,
-            "basis": f"the run reached step {run['steps']} in {run['wall_s']:.0f} s (2 ranks, dissipation "
-                     f"control), then {run['extrapolation']['basis']}"}
+def paper_cases() -> dict:
+    """`paper_case_wall_s` of every case with a bench/results/<case>_paper.json (bench/paper_cases.py):
+    the run's wall time if it ended, else its extrapolation (a case with neither is left out)."""
+    known = {}
+    for path in sorted(RESULTS.glob("*_paper.json")):
+        run = json.loads(path.read_text())
+        if "case" not in run:          # hydraulic_paper.json: its own figure
+            continue
+        if run["end"] == "separated" or run["completed"]:
+            known[run["case"]] = {"wall_s": run["wall_s"], "extrapolated": False,
+                                  "basis": "the whole run, 2 ranks"}
+        elif run["extrapolation"] is not None:
+            e = run["extrapolation"]
+            known[run["case"]] = {
+                "wall_s": run["wall_s"] + e["wall_s"], "extrapolated": True, "lower_bound": e["lower_bound"],
+                "basis": f"the run reached step {run['steps']} in {run['wall_s']:.0f} s (2 ranks), then "
+                         f"{e['basis']}"}
+    return known
 
 
 def hydraulic_paper() -> dict | None:
@@ -152,8 +156,7 @@ def main() -> None:
     if args.known:
         summary = json.loads((RESULTS / "summary.json").read_text())
         summary["hydraulic_paper_wall_s"] = hydraulic_paper()
-        summary["paper_case_wall_s"]["two_horizontal_cracks"] = (
-            case1_paper() or summary["paper_case_wall_s"]["two_horizontal_cracks"])
+        summary["paper_case_wall_s"].update(paper_cases())
         (RESULTS / "summary.json").write_text(json.dumps(summary, indent=1))
         return
     if args.measure_step:
@@ -175,9 +178,9 @@ def main() -> None:
         "jacobian_ns_per_cell_direction_form": per["form"],
         "speedup_2_ranks": solves[lag]["wall_s"] / two["solves"][lag]["wall_s"],
         "pc_lag_step_ratio": solves[str(ONCE_PER_SOLVE)]["cpu_s"] / solves["1"]["cpu_s"],
-        "paper_case_wall_s": {"two_horizontal_cracks": case1_paper() or {
-            "wall_s": two["solves"][lag]["wall_s"] * PAPER_STEPS, "extrapolated": True,
-            "basis": f"lower bound: the pre-peak step on 2 ranks × the paper's {PAPER_STEPS} steps"}},
+        "paper_case_wall_s": {"two_horizontal_cracks": {
+            "wall_s": two["solves"][lag]["wall_s"] * PAPER_STEPS, "extrapolated": True, "lower_bound": True,
+            "basis": f"the pre-peak step on 2 ranks × the paper's {PAPER_STEPS} steps"}, **paper_cases()},
         "hydraulic_paper_wall_s": hydraulic_paper(),
         "measured": {"1_rank": one, "2_ranks": two, "jacobian_rule": default["name"]},
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -1,5 +1,6 @@
-"""Smoke tests of the sphere-rule and VMIB-assembly benchmarks: `bench/sphere_rules.py --quick` and
-`bench/vmib_assembly.py --quick` into a temporary directory.
+"""Smoke tests of the sphere-rule and VMIB-assembly benchmarks (`bench/sphere_rules.py --quick` and
+`bench/vmib_assembly.py --quick` into a temporary directory), and the extrapolation of the paper-size
+runs (`bench/paper_cases.py`) on a synthetic history.
 
 Serial only (it times assemblies and compiles forms with a fresh JIT cache); ~15-30 s once the point
 laws of its three small rules are in the JIT cache.
@@ -9,8 +10,10 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -19,6 +22,7 @@ REPO = Path(__file__).resolve().parents[1]
 def _bench_module(name: str = "sphere_rules"):
     spec = importlib.util.spec_from_file_location(f"bench_{name}", REPO / "bench" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module            # a dataclass looks its module up there
     spec.loader.exec_module(module)
     return module
 
@@ -72,3 +76,28 @@ def test_vmib_assembly_quick(tmp_path):
         assert all(speed["ns_per_cell_direction"][key] > 0.0 for key in ("form", "expression", "elastic"))
         assert max(speed["agreement"].values()) < 1e-12      # the two paths assemble the same
     assert res["load_step_agreement"] < 1e-8 and set(res["compile"]) == set(bench.PATHS)
+
+
+@pytest.mark.serial
+def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
+    """bench/paper_cases.py's extrapolation of a run that has not ended: on a synthetic history whose
+    load fraction grows by exactly 0.005 per step from 0.4 (61 steps: λ = 0.705 at the last), 59 steps
+    remain to λ = 1, at the mean wall time of the window (steps alternating 2 s and 4 s: 3 s), and with
+    no growth it is a lower bound; a crack growing 0.002 m² per step is 1 − 0.12 m² short of one
+    section of 1 m²: 440 steps; a load fraction that does not rise gives no extrapolation. Tolerance
+    1e-9 relative: sums of 60 terms of binary fractions, round-off only."""
+    monkeypatch.syspath_prepend(str(REPO / "bench"))      # its sibling modules
+    cases = _bench_module("paper_cases")
+    k = np.arange(1, 62, dtype=float)
+    num = {"step": k, "lambda": 0.4 + 0.005 * k, "wall_s": np.where(k % 2 == 0, 2.0, 4.0)}
+    load = cases.CASES["two_inclined_cracks"]
+    ext = cases.extrapolate(load, num, np.zeros_like(k))
+    assert ext["steps_to_end"] == pytest.approx(59.0, rel=1e-9)
+    assert ext["wall_s"] == pytest.approx(59.0 * 3.0, rel=1e-9)
+    assert ext["lower_bound"] and ext["extrapolated"]
+    separation = cases.CASES["two_horizontal_cracks"]
+    grown = 0.002 * (k - 1)
+    ext = cases.extrapolate(separation, num, grown)
+    assert ext["steps_to_end"] == pytest.approx((1.0 - 0.12) / 0.002, rel=1e-9)
+    assert not ext["lower_bound"]
+    assert cases.extrapolate(load, {**num, "lambda": np.full_like(k, 0.5)}, np.zeros_like(k)) is None

@@ -1,0 +1,156 @@
+"""The displacement-driven paper cases at the paper's meshes, 2 ranks: how far a run gets within a budget,
+its cost per step, its milestones beside the paper's, and its crack in the paper's view.
+
+    bin/fx python3 bench/paper_cases.py                      # every case, one budget each, then analyse
+    bin/fx python3 bench/paper_cases.py --case two_inclined_cracks --budget 1200 --runs-dir D
+    bin/fx python3 bench/paper_cases.py --case elliptical_crack --analyse D/elliptical_crack
+
+Each run is `cases/<case>.py --checkpoint-every 10` with the case's defaults (the paper's mesh, its step
+count and increment, dissipation or event control once cells soften), into --runs-dir/<case>, stopped
+at the budget; a stopped run resumes with `--restart` on its directory. The analysis of a case writes
+bench/results/<case>_paper.json (the run's history and summary copied to bench/results/<case>_paper/)
+and docs/case_<case>_paper.png: |reaction| against |displacement| with the first damaged cell, the
+first growth and the peak marked (and the paper's own milestones where its text gives them), beside
+the crack surface coloured by the step that cut each section (the flaws grey).
+
+A run that has not ended gets an extrapolation of its steps and wall time, marked as such, at its
+rate over its last 100 steps (or all of them, if fewer): for case 1, whose end is separation, the rate
+of crack growth to a grown area of one section of the specimen (L², what a crack across it must have
+at least); for the compression cases, whose end is the paper's last load step, the rate of the load
+fraction to 1 (pre-peak steps are cheaper than those of growth, so before growth this is a lower bound
+on the time, not an estimate of it).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import paper_runs
+from case_runs import ROOT, history
+from paper_runs import keep_run_files, polygons_and_steps
+
+RESULTS = ROOT / "bench" / "results"
+RUN_ARGS = ["--checkpoint-every", "10"]
+RATE_WINDOW = 100          # steps over which the rate of an extrapolation is taken
+SEPARATION, FULL_LOAD = "separation", "full load"
+
+
+@dataclass(frozen=True)
+class PaperCase:
+    """What the analysis of one case needs: how its run ends (SEPARATION: a crack across `section` m²;
+    FULL_LOAD: λ = 1), the view of its crack panel (elev, azim), and the paper's milestones its text
+    gives, (label, top displacement [m])."""
+
+    end: str
+    view: tuple[float, float]
+    section: float = 0.0
+    paper: tuple[tuple[str, float], ...] = ()
+
+
+CASES = {
+    "two_horizontal_cracks": PaperCase(SEPARATION, (20, -60), section=1.0),
+    "two_inclined_cracks": PaperCase(FULL_LOAD, (0, -90)),
+    "elliptical_crack": PaperCase(FULL_LOAD, (15, -60)),
+    "prism_circular_crack": PaperCase(FULL_LOAD, (0, -90)),
+    "heterogeneous_cylinder": PaperCase(FULL_LOAD, (15, -60),
+                                        paper=(("paper: crack initiated (step 175)", 0.621e-3),)),
+}
+
+
+def milestone(num: dict, index: int | None) -> dict | None:
+    if index is None:
+        return None
+    return {"step": int(num["step"][index]), "displacement": float(num["displacement"][index]),
+            "force": float(num["force"][index]), "load_fraction": float(num["lambda"][index])}
+
+
+def first_where(mask: np.ndarray) -> int | None:
+    return int(np.argmax(mask)) if mask.any() else None
+
+
+def extrapolate(case: PaperCase, num: dict, grown: np.ndarray) -> dict | None:
+    """Steps and wall time from the run's last step to its end at the rate of its last RATE_WINDOW
+    steps (None: the run is too short or not moving towards its end)."""
+    window = min(RATE_WINDOW, len(num["step"]) - 1)
+    if window < 1:
+        return None
+    per_step = float(num["wall_s"][-window:].mean())
+    if case.end == SEPARATION:
+        what, history_of, goal = "crack growth", grown, case.section
+        to = f"a grown area of one section ({case.section:g} m²)"
+    else:
+        what, history_of, goal = "load-fraction growth", num["lambda"], 1.0
+        to = "the paper's last load step (λ = 1)"
+    rate = (history_of[-1] - history_of[-1 - window]) / window
+    if not rate > 0:
+        return None
+    steps = (goal - history_of[-1]) / rate
+    lower = case.end == FULL_LOAD and grown[-1] <= 0
+    kind = ("a lower bound: no growth yet, and a step of growth costs more than these" if lower else
+            "at the present rate: an extrapolation, not a bound")
+    return {"extrapolated": True, "lower_bound": lower, "steps_to_end": float(steps),
+            "wall_s": float(steps * per_step),
+            "basis": f"the last {window} steps' mean {what} ({rate:.3g} per step) and wall time "
+                     f"({per_step:.2f} s per step), to {to}, {kind}"}
+
+
+def analyse(name: str, out: Path, docs: Path) -> dict:
+    """Read the run in `out`, write the case's results JSON, its copied run files and its figure;
+    return the results."""
+    case = CASES[name]
+    rows = history(out)
+    num = {k: np.array([float(r[k]) for r in rows]) for k in (
+        "step", "lambda", "displacement", "force", "damaged_cells", "cut_cells", "crack_area", "wall_s",
+        "newton_iterations", "linear_iterations")}
+    num["force"], num["displacement"] = np.abs(num["force"]), np.abs(num["displacement"])
+    control = np.array([r["control"] for r in rows])
+    summary = json.loads((out / "summary.json").read_text())
+    peak = int(np.argmax(num["force"]))
+    first_damage = first_where(num["damaged_cells"] > 0)
+    first_growth = first_where(num["cut_cells"] > num["cut_cells"][0])
+    grown = num["crack_area"] - num["crack_area"][0]
+    result = {
+        "case": name, "steps": len(rows), "completed": summary.get("completed", False),
+        "end": summary.get("end"), "wall_s": float(num["wall_s"].sum()),
+        "s_per_step": {"all": float(num["wall_s"].mean()),
+                       **{k: float(num["wall_s"][control == k].mean()) for k in sorted(set(control))}},
+        "newton_per_step": float(num["newton_iterations"].mean()),
+        "krylov_per_newton": float(num["linear_iterations"].sum() / max(num["newton_iterations"].sum(), 1)),
+        "first_damage": milestone(num, first_damage), "first_growth": milestone(num, first_growth),
+        "peak": milestone(num, peak),
+        "last": {"step": int(num["step"][-1]), "load_fraction": float(num["lambda"][-1]),
+                 "displacement": float(num["displacement"][-1]),
+                 "force_over_peak": float(num["force"][-1] / num["force"][peak]),
+                 "crack_area_grown": float(grown[-1]), "cut_cells": int(num["cut_cells"][-1]),
+                 "damaged_cells": int(num["damaged_cells"][-1])},
+        "paper_milestones": [{"label": label, "displacement": d} for label, d in case.paper],
+        "extrapolation": None if summary.get("end") == "separated" or summary.get("completed") else
+        extrapolate(case, num, grown),
+    }
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{name}_paper.json").write_text(json.dumps(result, indent=1))
+    keep_run_files(out, RESULTS / f"{name}_paper")
+    marks = [(f"{label} (step {int(num['step'][i])})" if i is not None else label, i, marker, colour)
+             for label, i, marker, colour in (("first damaged cell", first_damage, "o", "gray"),
+                                              ("first growth", first_growth, "s", "darkorange"),
+                                              ("peak", peak, "v", "crimson"))]
+    paper_runs.figure(docs / f"case_{name}_paper.png", 1e3 * num["displacement"], 1e-3 * num["force"],
+                      ("top displacement [mm]", "|reaction| [kN]",
+                       f"{name.replace('_', ' ')}: {len(rows)} steps"),
+                      marks, *polygons_and_steps(out), ("x [m]", "y [m]", "z [m]"), case.view,
+                      verticals=[(label, 1e3 * d) for label, d in case.paper])
+    return result
+
+
+def main(argv=None) -> int:
+    jobs = {name: (f"{name}.py", RUN_ARGS, functools.partial(analyse, name)) for name in CASES}
+    return paper_runs.main(argv, __doc__, jobs, ROOT / "results" / "paper_cases")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
