@@ -28,19 +28,21 @@ def run_case(script: str, args: list[str], out: Path, ranks: int = 1,
 
 def run_budgeted(script: str, args: list[str], out: Path, budget: float, ranks: int = 2
                  ) -> tuple[int | None, float]:
-    """(exit code, wall time [s]) of `cases/<script>` with `args` on `ranks` ranks, written to `out`;
-    exit code None: stopped at `budget` seconds. The stop kills the whole MPI job: the ranks are not in
-    the launcher's process group (they would go on running, orphaned), and every process of the run
-    names its unique output directory."""
+    """(exit code, wall time [s]) of `cases/<script>` with `args` on `ranks` ranks, written to `out`,
+    its progress log (stdout and stderr) to `out`.log beside it; exit code None: stopped at `budget`
+    seconds. The stop kills the whole MPI job: the ranks are not in the launcher's process group (they
+    would go on running, orphaned), and every process of the run names its unique output directory."""
     cmd = ["mpirun", "-n", str(ranks), sys.executable, str(ROOT / "cases" / script), *args, "--out", str(out)]
     start = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        code = proc.wait(timeout=budget)
-    except subprocess.TimeoutExpired:
-        subprocess.run(["pkill", "-KILL", "-f", str(out)], check=False)
-        proc.wait()
-        code = None
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out.with_name(out.name + ".log"), "w") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            code = proc.wait(timeout=budget)
+        except subprocess.TimeoutExpired:
+            subprocess.run(["pkill", "-KILL", "-f", str(out)], check=False)
+            proc.wait()
+            code = None
     return code, time.perf_counter() - start
 
 
