@@ -14,11 +14,12 @@ first growth and the peak marked (and the paper's own milestones where its text 
 the crack surface coloured by the step that cut each section (the flaws grey).
 
 A run that has not ended gets an extrapolation of its steps and wall time, marked as such, at its
-rate over its last 100 steps (or all of them, if fewer): for case 1, whose end is separation, the rate
+rate over its last 100 steps (fewer if it has fewer, and none before its peak if it is past it: a
+path past its peak is not paced as the one before it): for case 1, whose end is separation, the rate
 of crack growth to a grown area of one section of the specimen (L², what a crack across it must have
 at least); for the compression cases, whose end is the paper's last load step, the rate of the load
 fraction to 1 (pre-peak steps are cheaper than those of growth, so before growth this is a lower bound
-on the time, not an estimate of it).
+on the time, not an estimate of it; past the peak the load fraction falls, and there is none).
 """
 
 from __future__ import annotations
@@ -73,10 +74,12 @@ def first_where(mask: np.ndarray) -> int | None:
     return int(np.argmax(mask)) if mask.any() else None
 
 
-def extrapolate(case: PaperCase, num: dict, grown: np.ndarray) -> dict | None:
+def extrapolate(case: PaperCase, num: dict, grown: np.ndarray, peak: int) -> dict | None:
     """Steps and wall time from the run's last step to its end at the rate of its last RATE_WINDOW
-    steps (None: the run is too short or not moving towards its end)."""
-    window = min(RATE_WINDOW, len(num["step"]) - 1)
+    steps, none of them before the peak (index `peak`) where the run is past it: a path past its peak
+    is not paced as the one before it (None: too few steps, or not moving towards its end)."""
+    last = len(num["step"]) - 1
+    window = min(RATE_WINDOW, last - peak if peak < last else last)
     if window < 1:
         return None
     per_step = float(num["wall_s"][-window:].mean())
@@ -90,7 +93,7 @@ def extrapolate(case: PaperCase, num: dict, grown: np.ndarray) -> dict | None:
     if not rate > 0:
         return None
     steps = (goal - history_of[-1]) / rate
-    lower = case.end == FULL_LOAD and grown[-1] <= 0
+    lower = bool(case.end == FULL_LOAD and grown[-1] <= 0)
     kind = ("a lower bound: no growth yet, and a step of growth costs more than these" if lower else
             "at the present rate: an extrapolation, not a bound")
     return {"extrapolated": True, "lower_bound": lower, "steps_to_end": float(steps),
@@ -130,7 +133,7 @@ def analyse(name: str, out: Path, docs: Path) -> dict:
                  "damaged_cells": int(num["damaged_cells"][-1])},
         "paper_milestones": [{"label": label, "displacement": d} for label, d in case.paper],
         "extrapolation": None if summary.get("end") == "separated" or summary.get("completed") else
-        extrapolate(case, num, grown),
+        extrapolate(case, num, grown, peak),
     }
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{name}_paper.json").write_text(json.dumps(result, indent=1))

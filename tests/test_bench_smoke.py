@@ -84,20 +84,23 @@ def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
     load fraction grows by exactly 0.005 per step from 0.4 (61 steps: λ = 0.705 at the last), 59 steps
     remain to λ = 1, at the mean wall time of the window (steps alternating 2 s and 4 s: 3 s), and with
     no growth it is a lower bound; a crack growing 0.002 m² per step is 1 − 0.12 m² short of one
-    section of 1 m²: 440 steps; a load fraction that does not rise gives no extrapolation. Tolerance
+    section of 1 m²: 440 steps; a load fraction that does not rise, or falls after the peak (the rate
+is taken after it), gives no extrapolation. Tolerance
     1e-9 relative: sums of 60 terms of binary fractions, round-off only."""
     monkeypatch.syspath_prepend(str(REPO / "bench"))      # its sibling modules
     cases = _bench_module("paper_cases")
     k = np.arange(1, 62, dtype=float)
     num = {"step": k, "lambda": 0.4 + 0.005 * k, "wall_s": np.where(k % 2 == 0, 2.0, 4.0)}
     load = cases.CASES["two_inclined_cracks"]
-    ext = cases.extrapolate(load, num, np.zeros_like(k))
+    ext = cases.extrapolate(load, num, np.zeros_like(k), 0)
     assert ext["steps_to_end"] == pytest.approx(59.0, rel=1e-9)
     assert ext["wall_s"] == pytest.approx(59.0 * 3.0, rel=1e-9)
-    assert ext["lower_bound"] and ext["extrapolated"]
+    assert ext["lower_bound"] is True and ext["extrapolated"]     # JSON-serialisable Python bools
     separation = cases.CASES["two_horizontal_cracks"]
     grown = 0.002 * (k - 1)
-    ext = cases.extrapolate(separation, num, grown)
+    ext = cases.extrapolate(separation, num, grown, 0)
     assert ext["steps_to_end"] == pytest.approx((1.0 - 0.12) / 0.002, rel=1e-9)
-    assert not ext["lower_bound"]
-    assert cases.extrapolate(load, {**num, "lambda": np.full_like(k, 0.5)}, np.zeros_like(k)) is None
+    assert ext["lower_bound"] is False
+    assert cases.extrapolate(load, {**num, "lambda": np.full_like(k, 0.5)}, np.zeros_like(k), 0) is None
+    falling = {**num, "lambda": np.where(k < 50, 0.01 * k, 0.49 - 0.001 * (k - 49))}
+    assert cases.extrapolate(load, falling, np.zeros_like(k), 48) is None      # past its peak
