@@ -23,10 +23,11 @@ Dissipation control (`StepperOptions.control = "dissipation"`) starts in load co
 dissipation control when a step dissipates `switch_fraction` of its work or, once dissipation has
 begun, a load step fails; back when λ grows while a step dissipates under `reload_fraction` of its
 work, or the state is elastic (elastic reloading dissipates nothing, so dissipation control cannot run
-there); and falls back to the recovery of phase 3 only where both controls fail at their smallest
-steps (docs/design.md §8). Δτ adapts to the
-Newton iterations: Δτ ← Δτ · 0.5^((n − n_opt)/4). The run ends when λ reaches 1 or the reaction has
-fallen below `end_force_fraction` of its peak (full separation).
+there; a committed state that only looks elastic after a dissipation step, where the path turns through
+the secant's direction, is first retried from the path predictor, `_predict_path`); and falls back
+to the recovery of phase 3 only where both controls fail at their smallest steps (docs/design.md §8).
+Δτ adapts to the Newton iterations: Δτ ← Δτ · 0.5^((n − n_opt)/4). The run ends when λ reaches 1 or
+the reaction has fallen below `end_force_fraction` of its peak (full separation).
 
 A staggered law with brittle onsets (`Problem.events`, the damage law) has no dissipation to prescribe
 in a solve; its dissipation control is **event control**: each step scales the load to the next
@@ -315,17 +316,24 @@ class LoadStepper:
         self.last_result: SolveResult | None = None
         self.direction: np.ndarray | None = None   # the predictor: u's change over the last step ...
         self.direction_step = 0.0                  # ... and that step's Δλ
+        self.path_direction: np.ndarray | None = None   # the path predictor: u's change over the last
+        self.path_step = 0.0                            # dissipation step, its Δλ ...
+        self.path_amount = 0.0                          # ... and its Δτ
 
     # Stateful -----------------------------------------------------------------------------------
     def state(self) -> State:
         u = self.problem.u
+        bs = u.function_space.dofmap.index_map_bs
         direction = np.zeros_like(u.x.array) if self.direction is None else self.direction
-        return State(nodes={"predictor": direction.reshape(-1, u.function_space.dofmap.index_map_bs)},
+        path = np.zeros_like(u.x.array) if self.path_direction is None else self.path_direction
+        return State(nodes={"predictor": direction.reshape(-1, bs), "path_predictor": path.reshape(-1, bs)},
                      values={"fraction": self.fraction, "step": self.step, "increment": self.increment,
                              "mode": self.mode, "amount": self.amount, "first_amount": self.first_amount,
                              "dissipated": self.dissipated, "last_dissipation": self.last_dissipation,
                              "peak_force": self.peak_force,
-                             "predictor_step": self.direction_step if self.direction is not None else None})
+                             "predictor_step": self.direction_step if self.direction is not None else None,
+                             "path_predictor": None if self.path_direction is None else
+                             [self.path_step, self.path_amount]})
 
     def restore_state(self, state: State) -> None:
         v = state.values
@@ -337,6 +345,10 @@ class LoadStepper:
         if v["predictor_step"] is not None:
             self.direction = state.nodes["predictor"].reshape(-1).copy()
             self.direction_step = float(v["predictor_step"])
+        self.path_direction = None
+        if v["path_predictor"] is not None:
+            self.path_direction = state.nodes["path_predictor"].reshape(-1).copy()
+            self.path_step, self.path_amount = (float(x) for x in v["path_predictor"])
 
     # the predictor ------------------------------------------------------------------------------
     def _predict(self, size: float) -> None:
@@ -346,13 +358,30 @@ class LoadStepper:
         if self.options.predictor and self.problem.predictable and self.direction is not None:
             self.problem.u.x.array[:] += (size / self.direction_step) * self.direction
 
+    def _predict_path(self, amount: float) -> None:
+        """Before a dissipation step of Δτ = `amount` from the committed state: (u, λ) moved along the
+        last dissipation step, scaled by Δτ/Δτ_last (the secant predictor of arc-length methods). Used
+        where the committed state does not determine λ (`BorderedNewton.undetermined`): on a path that
+        turns through the secant's direction, dτ/dλ vanishes at a state that is dissipating, and the
+        linearisation there has no bound; a state along the path a step on has one."""
+        scale = amount / self.path_amount
+        self.problem.set_load(self.fraction + scale * self.path_step)
+        self.problem.u.x.array[:] += scale * self.path_direction
+
     def _remember(self, step: _Step, start: np.ndarray, increment: float) -> None:
         """After a converged step from the displacement `start`: its change is the next predictor if it
-        was a load step (no event, nothing changed by its settle, not forced) of positive Δλ."""
-        self.direction = None
-        if step.mode == LOAD and not step.unstable and step.out.changes == 0 and increment > 0.0:
+        was a load step (no event, nothing changed by its settle, not forced) of positive Δλ, and the
+        next path predictor if it was such a dissipation step (of Δλ ≠ 0 and positive dissipation);
+        a step of either kind clears the other's (a predictor extrapolates from the step before)."""
+        self.direction = self.path_direction = None
+        if step.unstable or step.out.changes != 0:
+            return
+        if step.mode == LOAD and increment > 0.0:
             self.direction = self.problem.u.x.array - start
             self.direction_step = increment
+        elif step.mode == DISSIPATION and increment != 0.0 and step.out.dissipation > 0.0:
+            self.path_direction = self.problem.u.x.array - start
+            self.path_step, self.path_amount = increment, step.out.dissipation
 
     # phases ---------------------------------------------------------------------------------------
     def _solve(self, solver: Solver, max_iterations: int | None = None, secant: bool = False) -> _Outcome:
@@ -360,11 +389,13 @@ class LoadStepper:
         why = "" if result.converged else f"Newton {result.reason_name} (KSP {result.ksp_reason_name})"
         return _Outcome(result.converged, why, result, result.iterations, result.linear_iterations)
 
-    def _advance(self, kind: str, size: float, start) -> tuple[_Outcome, str] | None:
+    def _advance(self, kind: str, size: float, start, predicted: bool = False
+                 ) -> tuple[_Outcome, str] | None:
         """Phase 1: solve the step of `size` (Δτ under dissipation control, Δλ under load control; event
         control has none) from the committed state, whose work pair is `start`; accept it. Returns the
         outcome and how the step was controlled in the end (a load step that passes an onset of a law
-        with events becomes that event), or None: event control has no event before the full load."""
+        with events becomes that event), or None: event control has no event before the full load.
+        `predicted`: a dissipation step starts from the path predictor (`_predict_path`)."""
         p, o = self.problem, self.options
         if kind == EVENT:
             out = self._advance_event()
@@ -372,6 +403,8 @@ class LoadStepper:
                 return None
         elif kind == DISSIPATION:
             p.path.begin(size, start)
+            if predicted:
+                self._predict_path(size)
             out = self._solve(p.path.solver)
             if out.ok:
                 lam = p.load_fraction()
@@ -539,12 +572,13 @@ class LoadStepper:
         p, o = self.problem, self.options
         saved = snapshot(p.stateful)
         cutbacks, switched = 0, set()
+        predicted = False
         while True:
             mode = self.mode
             kind, size, at_min = self._size()
             if p.events is not None:
                 p.events.hold(self._events() is not None)
-            advanced = self._advance(kind, size, start)
+            advanced = self._advance(kind, size, start, predicted)
             if advanced is None:                      # no event before the full load: load control
                 rollback(p.stateful, saved)
                 self.mode, self.increment = LOAD, min(self.increment, 1.0 - self.fraction)
@@ -574,8 +608,17 @@ class LoadStepper:
                 if out.ok:
                     return _Step(out, cutbacks, unstable, kind if kind == EVENT else mode, advance)
             rollback(p.stateful, saved)
-            if by_dissipation and p.path.solver.undetermined:
-                # an elastic state (e.g. unloaded by a cut): it must reload before it dissipates again
+            undetermined = by_dissipation and (p.path.solver.undetermined or predicted)
+            if undetermined and not predicted and self.path_direction is not None:
+                # the last step dissipated: the state is on a path that turns through the secant
+                predicted = True
+                self.log(f"step {self.step + 1}: the committed state does not determine λ; from the path "
+                         "predictor")
+                continue
+            if undetermined:
+                # an elastic state (e.g. unloaded by a cut), or one the path predictor did not get past
+                # either: it must reload before it dissipates again
+                predicted = False
                 self.mode = LOAD
                 self.log(f"step {self.step + 1}: load control (the state is elastic: no dissipation to "
                          "prescribe)")

@@ -1,4 +1,4 @@
-"""The load stepper on a one-spring problem (no mesh): rules that need a state no scene makes on demand.
+"""The load stepper on one-dof problems (no mesh): rules that need a state no scene makes on demand.
 
 The spring is a staggered secant solid driven by its displacement u = λ: reaction k u, stored energy
 ½ k u², and one event, the onset at λ* = 1/4, which halves k when committed. Its fixed-load re-solve
@@ -8,12 +8,17 @@ stored energy admits: the unloaded state λ = 0 (every state on the secant throu
 nothing). That state is no point of the path: it must fail the step, not end the run as `separated`
 (the reaction is 0 there), which is what the 7.9k-tet cylinder did before the rule (docs/design.md §8).
 Before that fallback, the re-solve is retried with full (secant) steps.
+
+`SofteningPath` is a one-dof implicit law under dissipation control whose committed state can be made
+not to determine λ (the bordered solve stops at once): the step must start again from the path
+predictor.
 """
 
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from rockfrac_fx.solver import SolveResult
 from rockfrac_fx.state import State
@@ -134,3 +139,111 @@ def test_a_fixed_load_re_solve_of_a_staggered_law_is_retried_with_full_steps():
     events = [r for r in report.records if r.control == "event"]
     assert len(events) == 1 and abs(events[0].fraction - ONSET) < 1e-12
     assert spring.k == 0.5 and not any(r.unstable for r in report.records)
+
+
+@dataclass
+class SofteningPath:
+    """A one-dof implicit law under dissipation control (`stepping.Problem`): the solve from a committed
+    state (u_c, λ_c, secant k_c) to the prescribed Δτ lands on u = u_c + Δτ, λ = λ_c − Δτ/10 and the
+    secant k that makes the work pair (k λ, λ) dissipate exactly Δτ (½ λ_c λ (k_c − k) = Δτ), wherever
+    it starts; but from the committed state itself it stops, undetermined, at the committed states
+    listed in `stuck` (by step count): a path that turns through the secant's direction there."""
+
+    stuck: tuple[int, ...] = (1,)
+    k: float = 10.0
+    lam: float = 0.5
+    amount: float = 0.0
+    commits: int = 0
+    starts: list = field(default_factory=list)     # (step, u, λ) each solve started from
+    key: str = "softening"
+    predictable: bool = False
+    u: SimpleNamespace = field(default_factory=lambda: SimpleNamespace(
+        x=SimpleNamespace(array=np.zeros(1)),
+        function_space=SimpleNamespace(dofmap=SimpleNamespace(index_map_bs=1))))
+
+    def __post_init__(self):
+        self.committed = (0.0, self.lam, self.k)
+        self.solver = SimpleNamespace(solve=lambda max_iterations=None, secant=False: result(False))
+        self.path = SimpleNamespace(implicit=True, work=self.work, energy=lambda: 1e6, begin=self._begin,
+                                    law_dissipation=lambda: self.amount,
+                                    solver=SimpleNamespace(solve=self._solve, undetermined=False))
+        self.hooks, self.events, self.stateful = self, None, [self]
+
+    def set_load(self, fraction: float) -> None:
+        self.lam = fraction
+
+    def load_fraction(self) -> float:
+        return self.lam
+
+    def work(self) -> tuple[float, float]:
+        return self.k * self.lam, self.lam
+
+    def _begin(self, amount: float, start) -> None:
+        self.amount = amount
+
+    def _solve(self, max_iterations=None, secant=False) -> SolveResult:
+        u_c, lam_c, k_c = self.committed
+        self.starts.append((self.commits, float(self.u.x.array[0]), self.lam))
+        at_start = self.u.x.array[0] == u_c and self.lam == lam_c
+        self.path.solver.undetermined = at_start and self.commits in self.stuck
+        if self.path.solver.undetermined:
+            return result(False)
+        self.u.x.array[:] = u_c + self.amount
+        self.lam = lam_c - self.amount / 10
+        self.k = k_c - 2 * self.amount / (lam_c * self.lam)
+        return result(True)
+
+    def accept(self):
+        return True, ""
+
+    def commit(self) -> None:
+        self.committed = (float(self.u.x.array[0]), self.lam, self.k)
+        self.commits += 1
+
+    def post_step(self) -> int:
+        return 0
+
+    def force(self) -> int:
+        return 0
+
+    def state(self) -> State:
+        return State(values={"u": float(self.u.x.array[0]), "lam": self.lam, "k": self.k,
+                             "committed": list(self.committed), "commits": self.commits})
+
+    def restore_state(self, state: State) -> None:
+        v = state.values
+        self.u.x.array[:] = v["u"]
+        self.lam, self.k, self.committed, self.commits = v["lam"], v["k"], tuple(v["committed"]), v["commits"]
+
+
+def test_an_undetermined_dissipation_step_starts_from_the_path_predictor():
+    """A committed state that does not determine λ after a dissipation step: the step is retried from
+    that step's change scaled by Δτ/Δτ_last (the secant predictor), not handed to load control, and the
+    predictor survives a checkpoint. Exact: every value is a sum of binary-exact or once-rounded terms,
+    compared to 1e-12."""
+    path = SofteningPath()
+    stepper = LoadStepper(path, StepperOptions(control="dissipation", adapt=False))
+    state = stepper.state()
+    stepper.restore_state(State(nodes=state.nodes, values={**state.values, "mode": "dissipation",
+                                                           "amount": 0.125, "first_amount": 0.125}))
+    checkpoint = None
+
+    def keep(record):
+        nonlocal checkpoint
+        if record.step == 1:
+            checkpoint = (stepper.state(), path.state())
+
+    stepper.on_step = keep
+    report = stepper.run(max_steps=2)
+    assert [r.control for r in report.records] == ["dissipation", "dissipation"], report.failure
+    assert [r.dissipation_step for r in report.records] == pytest.approx([0.125, 0.125], rel=1e-12)
+    # step 2: the committed start (u 0.125, λ 0.4875) stops; the retry starts one Δτ further on
+    assert path.starts[1] == (1, 0.125, 0.4875)
+    assert path.starts[2][1:] == pytest.approx((0.25, 0.475), rel=1e-12)
+    # from the checkpoint of step 1 the retried step starts at the same place
+    fresh = SofteningPath()
+    resumed = LoadStepper(fresh, StepperOptions(control="dissipation", adapt=False))
+    fresh.restore_state(checkpoint[1])
+    resumed.restore_state(checkpoint[0])
+    resumed.run(max_steps=1)
+    assert fresh.starts[-1] == path.starts[2]
