@@ -222,7 +222,7 @@ class DissipationConstraint:
     damage law, penalty contact) the stored energy is ½ a b, the work of a step is ½(a₀ + a)(b − b₀)
     by the trapezoidal rule, and their difference is the dissipation above (docs/design.md)."""
 
-    def __init__(self, load: LoadParameter, elastic_share: float = 1e-3):
+    def __init__(self, load: LoadParameter, elastic_share: float = 1e-6):
         self.load = load
         self.elastic_share = elastic_share
         self.a0 = self.b0 = 0.0
@@ -261,8 +261,10 @@ class DissipationConstraint:
         1 − (tangent/secant stiffness of the path): in an elastic state (no bond loading on, every one
         unloaded or intact) it vanishes, the first update has no bound and no dissipation can be
         prescribed there. Refused below `elastic_share` in magnitude, set by the caller: a law whose
-        history follows the strain inside the solve is elastic below 1e-3 (a path tangent within 0.1 %
-        of the secant); a staggered law has no such floor (its re-solves after a change are elastic
+        history follows the strain inside the solve is elastic below 1e-6, far above the accuracy of
+        the computed path tangent (Krylov rtol 1e-10) and below the share a small process zone has in
+        a large body (case 2 at the paper's mesh dissipates at states under 1e-3); a staggered law has
+        no such floor (its re-solves after a change are elastic
         but for the change, a few cells' worth). A negative ratio is no objection: past a snap-back's
         turning point the dissipation grows as the load falls."""
         return abs(derivative) >= self.elastic_share * abs(g_mu)

@@ -43,7 +43,7 @@ class DissipationControl:
                  tangent: TangentForm | None = None):
         self.load = DisplacementLoad(newton, boundary, residual, test)
         self.implicit = law_dissipation is not None
-        self.constraint = DissipationConstraint(self.load, elastic_share=1e-3 if self.implicit else 0.0)
+        self.constraint = DissipationConstraint(self.load, elastic_share=1e-6 if self.implicit else 0.0)
         self.solver = BorderedNewton(newton, self.load, self.constraint, tangent, max_backtracks=BACKTRACKS)
         self.comm = newton.comm
         self._law = law_dissipation
