@@ -113,7 +113,7 @@ HYDRAULIC_PAPER_STEPS = 142     # the paper's
 
 def paper_cases() -> dict:
     """`paper_case_wall_s` of every case with a bench/results/<case>_paper.json (bench/paper_cases.py):
-    the run's wall time if it ended, else its extrapolation (a case with neither is left out)."""
+    the run's wall time if it ended, else its extrapolation, else the time it ran (a lower bound)."""
     known = {}
     for path in sorted(RESULTS.glob("*_paper.json")):
         run = json.loads(path.read_text())
@@ -128,6 +128,11 @@ def paper_cases() -> dict:
                 "wall_s": run["wall_s"] + e["wall_s"], "extrapolated": True, "lower_bound": e["lower_bound"],
                 "basis": f"the run reached step {run['steps']} in {run['wall_s']:.0f} s (2 ranks), then "
                          f"{e['basis']}"}
+        else:
+            known[run["case"]] = {
+                "wall_s": run["wall_s"], "extrapolated": True, "lower_bound": True,
+                "basis": f"the run reached step {run['steps']} in {run['wall_s']:.0f} s (2 ranks), not its "
+                         "end, past its peak with no rate to extrapolate: the time it took is a lower bound"}
     return known
 
 
