@@ -5,6 +5,7 @@ run's history and summary kept beside its results."""
 from __future__ import annotations
 
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +55,7 @@ def crack_panel(fig, position: int, polygons, steps, labels: tuple[str, str, str
 
 def figure(path: Path, x: np.ndarray, y: np.ndarray, axes: tuple[str, str, str],
            marks: list[tuple[str, int | None, str, str]], polygons, steps, labels: tuple[str, str, str],
-           view: tuple[float, float], verticals: list[tuple[str, float]] = ()) -> None:
+           view: tuple[float, float], verticals: Sequence[tuple[str, float]] = ()) -> None:
     """The figure of a paper-size run: the load curve y(x) (`axes`: its x and y labels and its title)
     with `marks` (label, index or None, marker, colour) at its milestones and dashed lines at
     `verticals` (label, x: the paper's milestones), beside the crack panel (`crack_panel` with `labels`

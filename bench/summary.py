@@ -114,11 +114,14 @@ HYDRAULIC_PAPER_STEPS = 142     # the paper's
 def paper_cases() -> dict:
     """`paper_case_wall_s` of every case with a bench/results/<case>_paper.json (bench/paper_cases.py):
     the run's wall time if it ended, else its extrapolation, else the time it ran (a lower bound)."""
+    from paper_cases import CASES
+
     known = {}
-    for path in sorted(RESULTS.glob("*_paper.json")):
-        run = json.loads(path.read_text())
-        if "case" not in run:          # hydraulic_paper.json: its own figure
+    for name in CASES:
+        path = RESULTS / f"{name}_paper.json"
+        if not path.exists():
             continue
+        run = json.loads(path.read_text())
         if run["end"] == "separated" or run["completed"]:
             known[run["case"]] = {"wall_s": run["wall_s"], "extrapolated": False,
                                   "basis": "the whole run, 2 ranks"}
