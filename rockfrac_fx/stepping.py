@@ -24,9 +24,10 @@ dissipation control when a step dissipates `switch_fraction` of its work or, onc
 begun, a load step fails; back when λ grows while a step dissipates under `reload_fraction` of its
 work, or the state is elastic (elastic reloading dissipates nothing, so dissipation control cannot run
 there; a committed state that only looks elastic after a dissipation step, where the path turns through
-the secant's direction, is first retried from the path predictor, `_predict_path`); and falls back
-to the recovery of phase 3 only where both controls fail at their smallest steps (docs/design.md §8).
-Δτ adapts to the Newton iterations: Δτ ← Δτ · 0.5^((n − n_opt)/4). The run ends when λ reaches 1 or
+the secant's direction, is first retried from the path predictor, `_predict_path`, from which every
+dissipation step after a clean one starts too); and falls back to the recovery of phase 3 only where
+both controls fail at their smallest steps (docs/design.md §8). Δτ adapts to the Newton iterations:
+Δτ ← Δτ · min(0.5^((n − n_opt)/4), 2). The run ends when λ reaches 1 or
 the reaction has fallen below `end_force_fraction` of its peak (full separation).
 
 A staggered law with brittle onsets (`Problem.events`, the damage law) has no dissipation to prescribe
@@ -172,8 +173,9 @@ class StepperOptions:
     cutback: float = 0.5             # factor applied to the step after a failure
     growth: float = 1.5              # factor applied after an easy load step
     easy_iterations: int = 4         # Newton iterations at or below which a load step counts as easy
-    predictor: bool = True           # start a load step's Newton from u extrapolated along the last
-    #                                  step (where that was a load step that changed nothing)
+    predictor: bool = True           # start a step's Newton from the state extrapolated along the last
+    #                                  step where that was a step of the same control that changed
+    #                                  nothing: u for a load step, (u, λ) for a dissipation step
     max_post_step_passes: int = 10   # bound on re-solves at one load after cutting cells
     accept_at_min_step: bool = True  # at min_step, accept a state `accept` rejects (flagged unstable)
     max_forced_breaks: int = 20      # at min_step, passes of explicit breaking of critical cells
@@ -360,10 +362,12 @@ class LoadStepper:
 
     def _predict_path(self, amount: float) -> None:
         """Before a dissipation step of Δτ = `amount` from the committed state: (u, λ) moved along the
-        last dissipation step, scaled by Δτ/Δτ_last (the secant predictor of arc-length methods). Used
-        where the committed state does not determine λ (`BorderedNewton.undetermined`): on a path that
-        turns through the secant's direction, dτ/dλ vanishes at a state that is dissipating, and the
-        linearisation there has no bound; a state along the path a step on has one."""
+        last dissipation step, scaled by Δτ/Δτ_last (the secant predictor of arc-length methods): the
+        first attempt of every dissipation step that follows a clean one (`StepperOptions.predictor`;
+        Newton then starts at second order in Δτ from the solution), and, whatever that option, the
+        retry where the committed state does not determine λ (`BorderedNewton.undetermined`): on a
+        path that turns through the secant's direction, dτ/dλ vanishes at a state that is dissipating,
+        and the linearisation there has no bound; a state along the path a step on has one."""
         scale = amount / self.path_amount
         self.problem.set_load(self.fraction + scale * self.path_step)
         self.problem.u.x.array[:] += scale * self.path_direction
@@ -572,7 +576,10 @@ class LoadStepper:
         p, o = self.problem, self.options
         saved = snapshot(p.stateful)
         cutbacks, switched = 0, set()
-        predicted = False
+        # a dissipation step that follows a clean one starts from the path predictor; once that has
+        # been tried (and failed) the step goes on from the committed state
+        predicted = o.predictor and self.path_direction is not None
+        tried_predictor = False
         while True:
             mode = self.mode
             kind, size, at_min = self._size()
@@ -608,8 +615,14 @@ class LoadStepper:
                 if out.ok:
                     return _Step(out, cutbacks, unstable, kind if kind == EVENT else mode, advance)
             rollback(p.stateful, saved)
-            undetermined = by_dissipation and (p.path.solver.undetermined or predicted)
-            if undetermined and not predicted and self.path_direction is not None:
+            if by_dissipation and predicted:
+                # the predicted start did not lead to the path: the same Δτ from the committed state
+                predicted, tried_predictor = False, True
+                self.log(f"step {self.step + 1}: from the path predictor: {out.why}; from the committed "
+                         "state")
+                continue
+            undetermined = by_dissipation and p.path.solver.undetermined
+            if undetermined and not tried_predictor and self.path_direction is not None:
                 # the last step dissipated: the state is on a path that turns through the secant
                 predicted = True
                 self.log(f"step {self.step + 1}: the committed state does not determine λ; from the path "
@@ -618,7 +631,6 @@ class LoadStepper:
             if undetermined:
                 # an elastic state (e.g. unloaded by a cut), or one the path predictor did not get past
                 # either: it must reload before it dissipates again
-                predicted = False
                 self.mode = LOAD
                 self.log(f"step {self.step + 1}: load control (the state is elastic: no dissipation to "
                          "prescribe)")
@@ -684,8 +696,10 @@ class LoadStepper:
         """After a converged step: the next increment and mode. The mode switches on the share of the
         step's work it dissipated, ΔD/ΔW = ½ (1 − tangent/secant stiffness) for a secant-unloading
         structure: to dissipation control at `switch_fraction`, back at `reload_fraction` (and λ
-        growing): a hysteresis, so that the modes do not alternate. Event control has no increment
-        and follows reloading too: it keeps the load step for when it hands over, and its mode."""
+        growing): a hysteresis, so that the modes do not alternate; on the switch Δτ is the step's
+        dissipation, or the Δτ the last dissipation phase left where that is smaller. Event control
+        has no increment and follows reloading too: it keeps the load step for when it hands over, and
+        its mode."""
         if step.mode == EVENT:
             return
         o, out = self.options, step.out
@@ -698,8 +712,10 @@ class LoadStepper:
                 self.increment = min(max(increment, o.min_step), o.max_step)
         if step.mode == LOAD:
             if o.control == "dissipation" and dissipation > 0 and share >= o.switch_fraction:
-                self._to_dissipation(dissipation, f"the step dissipated {dissipation:.4g} J, {share:.2g} of "
-                                                  "its work")
+                # back in dissipation control, Δτ resumes where the last dissipation phase left it
+                amount = dissipation if self.amount is None else min(dissipation, self.amount)
+                self._to_dissipation(amount, f"the step dissipated {dissipation:.4g} J, {share:.2g} of "
+                                             "its work")
             return
         factor = min(0.5 ** ((step.advance_iterations - o.optimal_iterations) / 4), 2.0) if o.adapt else 1.0
         if abs(increment) > o.max_step:     # no larger load steps than load control would take

@@ -22,7 +22,7 @@ import pytest
 
 from rockfrac_fx.solver import SolveResult
 from rockfrac_fx.state import State
-from rockfrac_fx.stepping import LoadStepper, StepperOptions
+from rockfrac_fx.stepping import LoadStepper, StepperOptions, _Outcome, _Step
 
 ONSET = 0.25
 CONVERGED, DIVERGED = 2, -5      # PETSc SNES reasons: CONVERGED_FNORM_RELATIVE, DIVERGED_MAX_IT
@@ -147,9 +147,11 @@ class SofteningPath:
     state (u_c, λ_c, secant k_c) to the prescribed Δτ lands on u = u_c + Δτ, λ = λ_c − Δτ/10 and the
     secant k that makes the work pair (k λ, λ) dissipate exactly Δτ (½ λ_c λ (k_c − k) = Δτ), wherever
     it starts; but from the committed state itself it stops, undetermined, at the committed states
-    listed in `stuck` (by step count): a path that turns through the secant's direction there."""
+    listed in `stuck` (by step count): a path that turns through the secant's direction there. With
+    `refuse_predicted` a solve that starts anywhere but at the committed state fails."""
 
     stuck: tuple[int, ...] = (1,)
+    refuse_predicted: bool = False
     k: float = 10.0
     lam: float = 0.5
     amount: float = 0.0
@@ -186,7 +188,7 @@ class SofteningPath:
         self.starts.append((self.commits, float(self.u.x.array[0]), self.lam))
         at_start = self.u.x.array[0] == u_c and self.lam == lam_c
         self.path.solver.undetermined = at_start and self.commits in self.stuck
-        if self.path.solver.undetermined:
+        if self.path.solver.undetermined or (self.refuse_predicted and not at_start):
             return result(False)
         self.u.x.array[:] = u_c + self.amount
         self.lam = lam_c - self.amount / 10
@@ -216,16 +218,41 @@ class SofteningPath:
         self.lam, self.k, self.committed, self.commits = v["lam"], v["k"], tuple(v["committed"]), v["commits"]
 
 
-def test_an_undetermined_dissipation_step_starts_from_the_path_predictor():
-    """A committed state that does not determine λ after a dissipation step: the step is retried from
-    that step's change scaled by Δτ/Δτ_last (the secant predictor), not handed to load control, and the
-    predictor survives a checkpoint. Exact: every value is a sum of binary-exact or once-rounded terms,
-    compared to 1e-12."""
-    path = SofteningPath()
-    stepper = LoadStepper(path, StepperOptions(control="dissipation", adapt=False))
+def dissipating(path: SofteningPath, **options) -> LoadStepper:
+    """A stepper on `path` already under dissipation control, Δτ = 1/8 J."""
+    stepper = LoadStepper(path, StepperOptions(control="dissipation", **options))
     state = stepper.state()
     stepper.restore_state(State(nodes=state.nodes, values={**state.values, "mode": "dissipation",
                                                            "amount": 0.125, "first_amount": 0.125}))
+    return stepper
+
+
+def test_a_dissipation_step_after_a_clean_one_starts_from_the_path_predictor():
+    """The second dissipation step starts from (u, λ) moved along the first by Δτ/Δτ_last, here the
+    solution itself (the path is straight); where that start fails, the same Δτ is solved from the
+    committed state (no cut-back). Exact values (binary fractions and once-rounded terms, to 1e-12)."""
+    path = SofteningPath(stuck=())
+    report = dissipating(path, adapt=False).run(max_steps=2)
+    assert [r.dissipation_step for r in report.records] == pytest.approx([0.125, 0.125], rel=1e-12)
+    assert path.starts[0] == (0, 0.0, 0.5)
+    assert path.starts[1][1:] == pytest.approx((0.25, 0.475), rel=1e-12)
+    assert len(path.starts) == 2
+
+    refusing = SofteningPath(stuck=(), refuse_predicted=True)
+    report = dissipating(refusing, adapt=False).run(max_steps=2)
+    assert [r.cutbacks for r in report.records] == [0, 0]
+    assert [r.dissipation_step for r in report.records] == pytest.approx([0.125, 0.125], rel=1e-12)
+    assert refusing.starts[1][1:] == pytest.approx((0.25, 0.475), rel=1e-12)
+    assert refusing.starts[2] == (1, 0.125, 0.4875)
+
+
+def test_an_undetermined_dissipation_step_starts_from_the_path_predictor():
+    """A committed state that does not determine λ after a dissipation step: the step is retried from
+    that step's change scaled by Δτ/Δτ_last (the secant predictor), not handed to load control, even
+    with the predictor of every step switched off, and the predictor survives a checkpoint. Exact:
+    every value is a sum of binary-exact or once-rounded terms, compared to 1e-12."""
+    path = SofteningPath()
+    stepper = dissipating(path, adapt=False, predictor=False)
     checkpoint = None
 
     def keep(record):
@@ -242,8 +269,21 @@ def test_an_undetermined_dissipation_step_starts_from_the_path_predictor():
     assert path.starts[2][1:] == pytest.approx((0.25, 0.475), rel=1e-12)
     # from the checkpoint of step 1 the retried step starts at the same place
     fresh = SofteningPath()
-    resumed = LoadStepper(fresh, StepperOptions(control="dissipation", adapt=False))
+    resumed = LoadStepper(fresh, StepperOptions(control="dissipation", adapt=False, predictor=False))
     fresh.restore_state(checkpoint[1])
     resumed.restore_state(checkpoint[0])
     resumed.run(max_steps=1)
     assert fresh.starts[-1] == path.starts[2]
+
+
+def test_dissipation_control_is_re_entered_at_the_last_phases_step():
+    """A load step that dissipates switch_fraction of its work hands over to dissipation control with
+    Δτ = its dissipation on the first switch, and the smaller of that and the Δτ the last dissipation
+    phase left on a later one (the values are the rule's, exactly)."""
+    stepper = LoadStepper(SofteningPath(), StepperOptions(control="dissipation"))
+    load_step = _Step(_Outcome(True, dissipation=0.02, result=result(True)), 0, False, "load", 1)
+    stepper._adapt(load_step, 0.01, work=1.0)           # share 0.02 >= switch_fraction 0.01
+    assert (stepper.mode, stepper.amount, stepper.first_amount) == ("dissipation", 0.02, 0.02)
+    stepper.mode, stepper.amount = "load", 0.005         # a phase left Δτ = 0.005, then reloading
+    stepper._adapt(load_step, 0.01, work=1.0)
+    assert (stepper.mode, stepper.amount, stepper.first_amount) == ("dissipation", 0.005, 0.02)
