@@ -35,7 +35,7 @@ from petsc4py import PETSc
 
 from rockfrac_fx import compat
 from rockfrac_fx.loading import BoundaryConditions
-from rockfrac_fx.solver import NewtonSolver, SolveResult, TangentForm
+from rockfrac_fx.solver import MAX_FORCING, NewtonSolver, SolveResult, TangentForm
 
 _REASON = PETSc.SNES.ConvergedReason
 
@@ -317,6 +317,17 @@ class BorderedNewton:
         compat.zero_dirichlet_rows(self.r, self.newton.bcs)
         return float(self.r.norm()), self.constraint.value(), self.load.load_norm(self.f)
 
+    def _correction_rtol(self, norm: float, load_norm: float, floor: float) -> float:
+        """The Krylov tolerance of the correction K z₁ = −r at residual `norm` (inexact Newton,
+        `SolverOptions.forcing`): its linear error at most `forcing` × the Newton target
+        max(rtol × load norm, floor), never tighter than ksp_rtol nor looser than MAX_FORCING. Near
+        convergence a step then needs a few Krylov iterations instead of ten decades of them; the
+        converged state meets the same Newton tolerance."""
+        o = self.options
+        if o.forcing == 0.0 or not norm > 0.0:
+            return o.ksp_rtol
+        return min(max(o.ksp_rtol, o.forcing * max(o.rtol * load_norm, floor) / norm), MAX_FORCING)
+
     def _move(self, x0: PETSc.Vec, mu0: float, dmu: float, alpha: float) -> None:
         """(u, μ) = (u₀, μ₀) + α (z₁ + Δμ t, Δμ), with the Dirichlet values exactly those of μ."""
         x = compat.petsc_vec(self.u)
@@ -354,6 +365,7 @@ class BorderedNewton:
         n, o = self.newton, self.options
         max_iterations = max_iterations or o.max_iterations
         self.ksp.setFromOptions()          # the Newton solver's current linear solver
+        krylov = self.ksp.getType() != PETSc.KSP.Type.PREONLY
         x = compat.petsc_vec(self.u)
         x0 = x.duplicate()
         A = n.A
@@ -383,7 +395,11 @@ class BorderedNewton:
             self.ksp.setOperators(A, A)
             d = self.load.rate(a, self.q)
             self.r.scale(-1.0)
-            for rhs, z in ((self.r, self.z1), (self.q, self.z2)):
+            inexact = self._correction_rtol(norm, load_norm, floor)
+            for rhs, z, rtol, guess in ((self.r, self.z1, inexact, False),
+                                        (self.q, self.z2, o.ksp_rtol, krylov and iterations > 0)):
+                self.ksp.setTolerances(rtol=rtol)
+                self.ksp.setInitialGuessNonzero(guess)   # the tangent of the last iteration
                 self.ksp.solve(rhs, z)
                 linear += self.ksp.getIterationNumber()
                 ksp_reason = int(self.ksp.getConvergedReason())

@@ -144,6 +144,12 @@ def add_common_arguments(p: Parser, out: str, rule: str | None = "bazant-oh-21",
                  f"a solve and reuse it in between, in [1, {MAX_PC_LAG}] (1: every iteration; {MAX_PC_LAG}: "
                  "once per solve; the tangent is still solved to the Krylov tolerance, so only the Krylov "
                  "iterations change; MUMPS always refactorises; docs/pc_lag.md)")
+    checked(p, "--krylov-forcing", type=float, default=0.1,
+            check=lambda v: check_finite_range("krylov-forcing", v, low=0.0, high=1.0),
+            help="Krylov solvers under dissipation or volume control: solve each Newton correction only "
+                 "until its linear error is this share of the Newton tolerance (inexact Newton; the path "
+                 "tangent is always solved to 1e-10), in [0, 1] (0: every solve to 1e-10; docs/design.md "
+                 "§8)")
     checked(p, "--rtol", type=float, default=1e-9,
             check=lambda v: check_finite_range("rtol", v, low=1e-14, high=1e-2),
             help="Newton relative residual tolerance, in [1e-14, 1e-2]")
@@ -165,7 +171,8 @@ def solver_options(args: argparse.Namespace) -> SolverOptions:
     """The SolverOptions of the common options (they validate the values; an error names the option)."""
     try:
         return SolverOptions(linear_solver=args.linear_solver, rtol=args.rtol, max_iterations=args.max_newton,
-                             line_search=args.line_search, preconditioner_lag=args.pc_lag)
+                             line_search=args.line_search, preconditioner_lag=args.pc_lag,
+                             forcing=args.krylov_forcing)
     except ParameterError as error:
         message = str(error)
         for field, option in (("linear_solver", "linear-solver"), ("line_search", "line-search")):

@@ -35,12 +35,13 @@ from petsc4py import PETSc
 
 from rockfrac_fx import compat
 from rockfrac_fx.state import State
-from rockfrac_fx.validate import check_choice, check_int_range
+from rockfrac_fx.validate import check_choice, check_finite_range, check_int_range
 
 LINEAR_SOLVERS = ("auto", "lu", "cg", "gmres")
 AUTO_DOFS = 20_000     # "auto": MUMPS below this many unknowns, GMRES + GAMG above
 LINE_SEARCHES = ("bt", "cp", "l2", "basic")
 MAX_PC_LAG = 1000      # a lag this long sets the preconditioner up once per solve
+MAX_FORCING = 1e-2     # the loosest relative tolerance of an inexact Newton correction's Krylov solve
 _prefix_counter = itertools.count()
 
 
@@ -57,6 +58,11 @@ class SolverOptions:
     stol: float = 0.0           # step tolerance (0: off, so convergence is decided by the residual)
     max_iterations: int = 30
     ksp_rtol: float = 1e-10
+    # Krylov solves of a bordered Newton's correction (K z = −r) to the relative tolerance
+    # max(ksp_rtol, min(MAX_FORCING, forcing × the Newton target / ‖r‖)): its linear error is then at
+    # most `forcing` of what the iteration must reach (an inexact Newton method); the path tangent
+    # (K z = q) is solved to ksp_rtol always. 0: every solve to ksp_rtol.
+    forcing: float = 0.1
     line_search: str = "bt"     # PETSc SNES line search: bt, basic, l2, cp
     # Krylov solvers: set the GAMG preconditioner up at iterations 0, k, 2k, ... of a solve and reuse it
     # in between (1: every iteration; the default MAX_PC_LAG: once per solve). The Krylov solve is
@@ -70,6 +76,7 @@ class SolverOptions:
         check_choice("linear_solver", self.linear_solver, LINEAR_SOLVERS)
         check_choice("line_search", self.line_search, LINE_SEARCHES)
         check_int_range("preconditioner_lag", self.preconditioner_lag, 1, MAX_PC_LAG)
+        check_finite_range("forcing", self.forcing, low=0.0, high=1.0)
 
 
 @dataclass(frozen=True)

@@ -196,7 +196,7 @@ def test_demo_path_on_all_ranks_equals_one_rank(comm):
     follows the strain of a near-void cell, which round-off moves most). Not beyond it: a cut can unload
     the body into an elastic state, where the bordered solver's elasticity check
     (`DissipationConstraint.determines`) compares a quantity that is zero in exact arithmetic (the
-    path's tangent against its secant) with its 1e-3 threshold, so round-off decides whether that step
+    path's tangent against its secant) with its 1e-6 threshold, so round-off decides whether that step
     reloads under load control or goes on under dissipation control (seen: the runs part one step after
     the first growth; docs/reliability.md). Both paths are equilibrium paths of the same model."""
     from cases import demo_notched_tension as demo
@@ -233,3 +233,36 @@ def test_restart_resumes_the_dissipation_controlled_path(traced, module_tmp):
     assert [r["control"] for r in resumed] == [r["control"] for r in after]
     for name in ("lambda", "force", "dissipation_total"):
         np.testing.assert_allclose(column(resumed, name), column(after, name), rtol=1e-10, err_msg=name)
+
+
+def test_inexact_corrections_trace_the_same_path_in_fewer_krylov_iterations(comm):
+    """The notched demo under dissipation control with GMRES + GAMG, Δτ not adapted (so both runs take
+    the same steps), 20 steps past the switch to dissipation control: with the corrections solved to
+    `--krylov-forcing 0.1` of the Newton tolerance (docs/design.md §8) the modes are the same step by
+    step and the reactions equal to 1e-6 of the peak (both runs converge to Newton's rtol 1e-9, which the
+    softening amplifies, as in the parallel tests), in fewer Krylov iterations: GMRES's residual never
+    grows, so a looser tolerance is met no later, and the path tangent starts from the last one."""
+    from dataclasses import replace
+
+    from cases import demo_notched_tension as demo
+    from rockfrac_fx.cli import stepper_options
+    from rockfrac_fx.stepping import LoadStepper
+
+    runs = []
+    for forcing in ("0.1", "0"):
+        args = demo.parser().parse_args(["--linear-solver", "gmres", "--krylov-forcing", forcing,
+                                         "--out", "unused"])
+        scene = demo.build(args, comm)
+        rows = []
+        options = replace(stepper_options(args, path=True), adapt=False)
+        LoadStepper(scene, options, on_step=lambda r, s=scene, out=rows: out.append(
+            (r.control, s.reactions()[0], r.linear_iterations))).run(max_steps=20)
+        runs.append(rows)
+    inexact, exact = runs
+    assert [r[0] for r in inexact] == [r[0] for r in exact]
+    dissipation = [i for i, r in enumerate(exact) if r[0] == "dissipation"]
+    assert len(dissipation) >= 5
+    peak = max(abs(r[1]) for r in exact)
+    np.testing.assert_allclose([r[1] for r in inexact], [r[1] for r in exact], rtol=0, atol=1e-6 * peak)
+    krylov = [sum(run[i][2] for i in dissipation) for run in runs]
+    assert krylov[0] < krylov[1], krylov

@@ -132,6 +132,7 @@ BAD_INPUTS = {
     "point-band-onset-nan": (POINT, ["--fracture-energy", "100", "--element-size", "0.01",
                                      "--band-onset", "nan"], ["band-onset = nan", "finite"]),
     "demo-pc-lag-zero": (DEMO, ["--pc-lag", "0"], ["pc-lag = 0", "[1, 1000]"]),
+    "demo-krylov-forcing-above-one": (DEMO, ["--krylov-forcing", "2"], ["krylov-forcing = 2", "[0, 1]"]),
     "demo-steps-not-int": (DEMO, ["--steps", "abc"], ["argument --steps", "'abc'"]),
     "demo-max-new-broken-negative": (DEMO, ["--max-new-broken", "-1"], ["max-new-broken = -1", "[0, inf)"]),
     "demo-checkpoint-every-beyond-steps": (DEMO, ["--steps", "5", "--checkpoint-every", "6"],
