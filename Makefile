@@ -77,6 +77,7 @@ bench: env
 	$(FX) python3 bench/linear_solvers.py
 	$(FX) python3 bench/mumps_options.py
 	$(FX) python3 bench/pc_lag.py
+	$(FX) python3 bench/profile_phases.py
 	$(FX) python3 bench/summary.py
 
 clean:

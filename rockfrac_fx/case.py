@@ -274,7 +274,7 @@ def run_case(scene: Scene, args: argparse.Namespace, *, title: str, load_name: s
         marks = milestones(run, load_name, initial_cut if epm is not None else None)
         return marks | (extra_summary(marks) if extra_summary is not None else {})
 
-    code = run.execute(extra_summary=summary)
+    code = run.execute(max_steps=args.max_steps, extra_summary=summary)
     figures(run, title, curve)
     return code
 

@@ -156,6 +156,10 @@ def add_common_arguments(p: Parser, out: str, rule: str | None = "bazant-oh-21",
     checked(p, "--max-newton", type=int, default=30,
             check=lambda v: check_int_range("max-newton", v, 1, 1000),
             help="Newton iterations before a cut-back, in [1, 1000]")
+    checked(p, "--max-steps", type=int, default=None,
+            check=lambda v: check_int_range("max-steps", v, low=1),
+            help="stop after K steps of this run (exit 0; summary.json: completed false, end 'max-steps'; "
+                 "a checkpoint then resumes it), in [1, inf) (default: no bound)")
     checked(p, "--checkpoint-every", type=int, default=0,
             check=lambda v: check_int_range("checkpoint-every", v, low=0),
             help="write the full state to OUT/checkpoint every K steps (0: never), for --restart; in [0, "

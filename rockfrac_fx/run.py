@@ -24,7 +24,7 @@ from rockfrac_fx.stepping import LoadStepper, StepperOptions, StepRecord
 from rockfrac_fx.validate import EXIT_NOT_CONVERGED, ParameterError
 
 # options that may differ between a run and its restart
-RESTART_FREE = ("out", "restart", "checkpoint_every")
+RESTART_FREE = ("out", "restart", "checkpoint_every", "max_steps")
 # history.csv column -> StepRecord attribute
 STEP_COLUMNS = {"step": "step", "load": "load", "lambda": "fraction", "increment": "increment",
                 "control": "control", "newton_iterations": "newton_iterations",
@@ -142,7 +142,8 @@ class Run:
         return np.array([row[name] for row in self.rows], dtype=float)
 
     def execute(self, max_steps: int | None = None, extra_summary: Callable[[], dict] | None = None) -> int:
-        """Step to the full load; write summary.json; return the exit code (0 done, 3 stopped)."""
+        """Step to the full load (or `max_steps` steps of this run: summary.json's end "max-steps");
+        write summary.json; return the exit code (0: done or at max_steps, 3: the stepper stopped)."""
         start = time.perf_counter()
         self.output.write_fields(float(self.stepper.step))
         if self.cracks is not None and not self.cracks.entries:
@@ -152,7 +153,7 @@ class Run:
         summary = {
             "scene": self.scene.name,
             "completed": report.completed,
-            "end": report.end,
+            "end": report.end or ("" if report.failure else "max-steps"),
             "final_fraction": report.final_fraction,
             f"final_{self.load_name}": report.final_fraction * self.load_scale,
             "steps": self.stepper.step,
@@ -180,7 +181,7 @@ class Run:
         self.summary = summary
         if unstable := summary["unstable_steps"]:
             log0(self.comm, f"unstable growth (snap-back) at steps {unstable}: see history.csv")
-        if not report.completed and max_steps is None:
+        if report.failure:
             if self.comm.rank == 0:
                 print(f"error: {report.failure}; last converged state written to {self.output.dir}",
                       file=sys.stderr, flush=True)

@@ -104,3 +104,23 @@ is taken after it), gives no extrapolation. Tolerance
     assert cases.extrapolate(load, {**num, "lambda": np.full_like(k, 0.5)}, np.zeros_like(k), 0) is None
     falling = {**num, "lambda": np.where(k < 50, 0.01 * k, 0.49 - 0.001 * (k - 49))}
     assert cases.extrapolate(load, falling, np.zeros_like(k), 48) is None      # past its peak
+
+
+@pytest.mark.serial
+def test_phase_profile_accounts_for_the_stepping(monkeypatch, tmp_path):
+    """bench/profile_phases.py on the small demo (1 rank, 12 steps, past the switch to dissipation
+    control): the phases are cumulative times of entry points that must not nest, so the remainder of
+    the stepping ("stepper") is non-negative if and only if none is counted twice (1 ms: the timer's
+    resolution over a few thousand calls), and the assembly and solve phases took time."""
+    monkeypatch.syspath_prepend(str(REPO / "bench"))
+    bench = _bench_module("profile_phases")
+    assert bench.main(["--case", "demo_notched_tension", "--steps", "12", "--ranks", "1", "--out",
+                       str(tmp_path / "run"), "--results", str(tmp_path), "--docs", str(tmp_path), "--",
+                       "--nodes", "5", "5", "9"]) == 0
+    result = json.loads((tmp_path / "profile_phases.json").read_text())
+    phases = result["slowest_rank"]["phases"]
+    assert result["steps"] == 12 and "dissipation" in result["controls"]
+    assert all(seconds >= -1e-3 for seconds in phases.values()), phases
+    for name in ("tangent assembly", "residual assembly", "linear solves (bordered)", "output"):
+        assert phases[name] > 0.0, name
+    assert (tmp_path / "profile_phases.md").read_text().startswith("# Where the time")

@@ -133,6 +133,7 @@ BAD_INPUTS = {
                                      "--band-onset", "nan"], ["band-onset = nan", "finite"]),
     "demo-pc-lag-zero": (DEMO, ["--pc-lag", "0"], ["pc-lag = 0", "[1, 1000]"]),
     "demo-krylov-forcing-above-one": (DEMO, ["--krylov-forcing", "2"], ["krylov-forcing = 2", "[0, 1]"]),
+    "demo-max-steps-zero": (DEMO, ["--max-steps", "0"], ["max-steps = 0", "[1, inf)"]),
     "demo-steps-not-int": (DEMO, ["--steps", "abc"], ["argument --steps", "'abc'"]),
     "demo-max-new-broken-negative": (DEMO, ["--max-new-broken", "-1"], ["max-new-broken = -1", "[0, inf)"]),
     "demo-checkpoint-every-beyond-steps": (DEMO, ["--steps", "5", "--checkpoint-every", "6"],
@@ -326,6 +327,23 @@ def _help(main_or_parser) -> str:
         main_or_parser(["--help"])
     assert stop.value.code == 0
     return " ".join(out.getvalue().split())
+
+
+def test_max_steps_stops_a_run_that_then_resumes(shared_tmp):
+    """--max-steps 2 stops the demo after two steps with exit 0 and a summary that says so (not
+    completed, end "max-steps"); its checkpoint resumes it, and the resumed run's bound counts its own
+    steps (the history goes on from step 3)."""
+    out = Path(shared_tmp) / "demo"
+    argv = ["--nodes", "5", "5", "9", "--steps", "10", "--checkpoint-every", "2", "--out", str(out)]
+    assert demo_notched_tension.main([*argv, "--max-steps", "2"]) == 0
+    MPI.COMM_WORLD.barrier()
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["steps"], summary["completed"], summary["end"]) == (2, False, "max-steps")
+    assert demo_notched_tension.main([*argv, "--max-steps", "1", "--restart", str(out)]) == 0
+    MPI.COMM_WORLD.barrier()
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["steps"], summary["end"]) == (3, "max-steps")
+    assert (out / "history.csv").read_text().count("\n") == 1 + 3
 
 
 def test_help_shows_the_allowed_ranges():
