@@ -18,6 +18,7 @@ import argparse
 import cProfile
 import json
 import pstats
+import shutil
 import subprocess
 import sys
 import time
@@ -134,7 +135,7 @@ def main(argv=None) -> int:
         worker(args.case, out, args.case_args)
         return 0
     case_args = [*args.case_args, "--max-steps", str(args.steps)]
-    subprocess.run(["rm", "-rf", str(out)], check=True)
+    shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     cmd = ["mpirun", "-n", str(args.ranks), sys.executable, __file__, "--worker", "--case", args.case,
            "--out", str(out), "--", *case_args]

@@ -123,21 +123,23 @@ def on_all_ranks_and_one(comm, module, argv: list[str], steps: int, record) -> t
     under its path options with Δτ not adapted to the Newton iterations (an iteration count can differ
     by one between runs whose residuals differ at round-off, and then so would the steps);
     record(stepper record, scene) per step. Returns (rows on comm, rows on COMM_SELF)."""
+    return (stepped(comm, module, argv, steps, record), stepped(MPI.COMM_SELF, module, argv, steps, record))
+
+
+def stepped(comm, module, argv: list[str], steps: int, record) -> list:
+    """The case `module`'s scene of `argv` on `comm`, stepped `steps` times under its path options
+    with Δτ not adapted to the Newton iterations; record(stepper record, scene) per step."""
     from dataclasses import replace
 
     from rockfrac_fx.cli import stepper_options
     from rockfrac_fx.stepping import LoadStepper
 
     args = module.parser().parse_args([*argv, "--out", "unused"])
-    runs = []
-    for c in (comm, MPI.COMM_SELF):
-        scene = module.build(args, c)
-        rows = []
-        options = replace(stepper_options(args, path=True), adapt=False)
-        LoadStepper(scene, options, on_step=lambda r, s=scene, out=rows: out.append(record(r, s))).run(
-            max_steps=steps)
-        runs.append(rows)
-    return runs[0], runs[1]
+    scene = module.build(args, comm)
+    rows = []
+    options = replace(stepper_options(args, path=True), adapt=False)
+    LoadStepper(scene, options, on_step=lambda r: rows.append(record(r, scene))).run(max_steps=steps)
+    return rows
 
 
 @pytest.mark.parallel
@@ -242,22 +244,13 @@ def test_inexact_corrections_trace_the_same_path_in_fewer_krylov_iterations(comm
     step and the reactions equal to 1e-6 of the peak (both runs converge to Newton's rtol 1e-9, which the
     softening amplifies, as in the parallel tests), in fewer Krylov iterations: GMRES's residual never
     grows, so a looser tolerance is met no later, and the path tangent starts from the last one."""
-    from dataclasses import replace
-
     from cases import demo_notched_tension as demo
-    from rockfrac_fx.cli import stepper_options
-    from rockfrac_fx.stepping import LoadStepper
 
-    runs = []
-    for forcing in ("0.1", "0"):
-        args = demo.parser().parse_args(["--linear-solver", "gmres", "--krylov-forcing", forcing,
-                                         "--out", "unused"])
-        scene = demo.build(args, comm)
-        rows = []
-        options = replace(stepper_options(args, path=True), adapt=False)
-        LoadStepper(scene, options, on_step=lambda r, s=scene, out=rows: out.append(
-            (r.control, s.reactions()[0], r.linear_iterations))).run(max_steps=20)
-        runs.append(rows)
+    def record(r, s):
+        return r.control, s.reactions()[0], r.linear_iterations
+
+    runs = [stepped(comm, demo, ["--linear-solver", "gmres", "--krylov-forcing", forcing], 20, record)
+            for forcing in ("0.1", "0")]
     inexact, exact = runs
     assert [r[0] for r in inexact] == [r[0] for r in exact]
     dissipation = [i for i, r in enumerate(exact) if r[0] == "dissipation"]
