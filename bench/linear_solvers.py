@@ -95,14 +95,17 @@ def main() -> None:
     price = (f"; just below it ({below[-1]['dofs']:,} unknowns) a pre-peak step with MUMPS takes "
              f"{1 / below[-1]['ratio']:.1f}× the GMRES one") if below else ""
     lines += ["", f"`--linear-solver auto` (the default) takes MUMPS below {AUTO_DOFS:,} unknowns and "
-              "GMRES + GAMG above (rockfrac_fx.solver.AUTO_DOFS), and redoes a solve whose Krylov iterations "
-              "fail with MUMPS.", "",
+              "GMRES + GAMG above (rockfrac_fx.solver.AUTO_DOFS). Above it a Newton solve whose first "
+              "Krylov solve fails (the tangent of its start defeats GAMG: no smaller step changes that) is "
+              "redone from its start with MUMPS; a Krylov failure at a later iterate fails the solve, and "
+              "the stepper cuts the step back (that iterate has left the start's neighbourhood; "
+              "docs/performance.md measures what the redo of such a solve cost).", "",
               f"On a pre-peak step GMRES + GAMG is faster (ratio below 0.9) from {first} on. The threshold "
               f"is set higher on purpose{price}: past a peak the tangents are indefinite and, beside "
-              "near-void cut cells, ill conditioned; MUMPS solves them as they come, while a failed "
-              "Krylov solve is redone with MUMPS and so costs both. On several ranks MUMPS factorises "
-              "redundantly (docs/reliability.md), so it does not speed up with the ranks while GAMG "
-              "does: a multi-rank run of a mesh near the threshold may do better with "
+              "near-void cut cells, ill conditioned; MUMPS solves them as they come, while a Krylov "
+              "solve that fails on the first tangent is redone with MUMPS and so costs both. On several "
+              "ranks MUMPS factorises redundantly (docs/reliability.md), so it does not speed up with the "
+              "ranks while GAMG does: a multi-rank run of a mesh near the threshold may do better with "
               "`--linear-solver gmres`.", ""]
     (Path(args.docs) / "linear_solvers.md").write_text("\n".join(lines))
 

@@ -339,18 +339,18 @@ class BorderedNewton:
         self.u.x.scatter_forward()
 
     def solve(self, max_iterations: int | None = None, secant: bool = False) -> SolveResult:
-        """`_solve`; with the Newton solver's "auto" linear solver, a solve whose Krylov iterations
-        fail is redone from its start with MUMPS."""
+        """`_solve`, with the Newton solver's fallback to MUMPS (`NewtonSolver.solve_with_fallback`)."""
         start, mu = compat.petsc_vec(self.u).copy(), self.load.get()
-        result = self._solve(max_iterations, secant)
-        if result.ksp_reason < 0 and self.newton.falls_back:
+
+        def restart() -> None:
             start.copy(compat.petsc_vec(self.u))
             self.u.x.scatter_forward()
             self.load.set(mu)
-            with self.newton.direct():
-                result = self._solve(max_iterations, secant)
-        start.destroy()
-        return result
+
+        try:
+            return self.newton.solve_with_fallback(lambda: self._solve(max_iterations, secant), restart)
+        finally:
+            start.destroy()
 
     def _solve(self, max_iterations: int | None, secant: bool) -> SolveResult:
         """Bordered Newton from the current (u, μ); on return they hold the last iterate.

@@ -9,8 +9,9 @@ evaluated from u outside them (`CellFields`: a law's stress and tangent per cell
 by every one of these assemblies, the SNES callbacks' included. Linear solvers:
 
 - ``"auto"`` (the default): ``"lu"`` below AUTO_DOFS unknowns, ``"gmres"`` above, and a solve whose
-  Krylov iterations fail (the ill-conditioned tangents beside near-void cut cells) is retried with
-  ``"lu"`` (docs/linear_solvers.md measures where the two cross);
+  first Krylov solve fails (the tangent of its start, ill conditioned beside near-void cut cells) is
+  redone with ``"lu"``; a Krylov failure at a later iterate fails the solve, for the stepper to cut
+  back (`NewtonSolver.solve_with_fallback`; docs/linear_solvers.md measures where the two cross);
 - ``"lu"``: MUMPS direct solve, robust for indefinite softening tangents and small meshes. On several
   ranks every rank factorises the whole matrix sequentially (PETSc's redundant preconditioner):
   MUMPS's own parallel factorisation assigns work to processes by their load at run time, so two runs
@@ -25,7 +26,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -88,6 +89,7 @@ class SolveResult:
     linear_iterations: int
     ksp_reason: int
     residual_norm: float
+    direct_retry: bool = False   # redone from its start with MUMPS: its first Krylov solve had failed
 
     @property
     def reason_name(self) -> str:
@@ -322,6 +324,21 @@ class NewtonSolver:
         """Whether a failed Krylov solve is retried with MUMPS ("auto" above AUTO_DOFS)."""
         return self.options.linear_solver == "auto" and self._resolve("auto") != "lu"
 
+    def solve_with_fallback(self, attempt: Callable[[], SolveResult], restart: Callable[[], None]
+                            ) -> SolveResult:
+        """`attempt()`, a Newton solve from the current state with this problem's linear solver; where
+        it falls back ("auto") and the Krylov solve of its first iteration failed, `restart()` (back to
+        the start) and `attempt()` again with MUMPS: the start's own tangent defeats GAMG, and no step
+        size changes that. A Krylov failure at a later iterate is returned as it is: that iterate has
+        left the start's neighbourhood, and a smaller step (the stepper's cut-back) is the cheaper
+        remedy; a MUMPS redo of such a solve rarely converges (docs/linear_solvers.md)."""
+        result = attempt()
+        if not (self.falls_back and result.ksp_reason < 0 and result.iterations == 0):
+            return result
+        restart()
+        with self.direct():
+            return replace(attempt(), direct_retry=True)
+
     def observe_force(self, norm: float) -> None:
         """Raise the force scale (the round-off floor of the absolute tolerance) to `norm`."""
         if norm > self.force_scale:
@@ -371,17 +388,18 @@ class NewtonSolver:
 
         max_iterations and secant apply to this solve only (the stepper's last-resort jump). Secant
         iterations take full steps (line search "basic"): a fixed-point iteration on the secant
-        stiffness, which finds the post-snap-back equilibrium where damped Newton stalls. With "auto"
-        a solve whose Krylov iterations fail is redone from its start with MUMPS."""
+        stiffness, which finds the post-snap-back equilibrium where damped Newton stalls. With "auto",
+        `solve_with_fallback`."""
         start = compat.petsc_vec(self.u).copy()
-        result = self._solve(max_iterations, secant)
-        if result.reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE and self.falls_back:
+
+        def restart() -> None:
             start.copy(compat.petsc_vec(self.u))
             self.u.x.scatter_forward()
-            with self.direct():
-                result = self._solve(max_iterations, secant)
-        start.destroy()
-        return result
+
+        try:
+            return self.solve_with_fallback(lambda: self._solve(max_iterations, secant), restart)
+        finally:
+            start.destroy()
 
     def _solve(self, max_iterations: int | None, secant: bool) -> SolveResult:
         compat.petsc_vec(self.u).copy(self.x)

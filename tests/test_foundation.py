@@ -172,6 +172,64 @@ def test_auto_linear_solver_picks_by_size_and_falls_back_to_lu(comm, monkeypatch
     assert large.reactions()[0] == pytest.approx(small.reactions()[0], rel=1e-10)
 
 
+class KrylovFailsAt:
+    """Make the Krylov solve of Newton iteration `iteration` (0: the first) fail: one GMRES iteration
+    allowed from there on, against ksp_rtol 1e-14 (a fallback's setFromOptions restores the limit)."""
+
+    def __init__(self, ksp, iteration: int):
+        self.ksp, self.iteration, self.solves = ksp, iteration, 0
+
+    def __call__(self, *args) -> None:
+        if self.solves == self.iteration:
+            self.ksp.setTolerances(max_it=1)
+        self.solves += 1
+
+
+@pytest.mark.parametrize("bordered", [False, True])
+@pytest.mark.parametrize("failing", [0, 1])
+def test_auto_redoes_with_lu_only_a_solve_whose_first_krylov_solve_fails(comm, monkeypatch, bordered,
+                                                                         failing):
+    """"auto" redoes a solve with MUMPS where the tangent of its start defeats the Krylov solver, and
+    only there: a failure at a later iterate is the solve's failure (DIVERGED_LINEAR_SOLVE at that
+    iteration), for the stepper to cut back, with no MUMPS redo. The strongly nonlinear law takes at
+    least 3 Newton iterations, so iteration 1 exists; a redo converges to the plain LU answer (Newton
+    tolerance rtol 1e-9, so 1e-7 on the reaction), and counts as the solver's one fallback, flagged on
+    its result. Both the SNES Newton and the bordered one (constraint λ = 1) follow the rule."""
+    from petsc4py import PETSc
+
+    from rockfrac_fx import solver
+
+    monkeypatch.setattr(solver, "AUTO_DOFS", 10)
+    scene = tension_scene(comm, stiffening_law(beta=1000.0), SolverOptions(ksp_rtol=1e-14))
+    assert scene.newton.linear == "gmres" and scene.newton.falls_back
+    if bordered:
+        newton = BorderedNewton(scene.newton, scene.path.load, FullLoad(scene.path.load))
+        inject = KrylovFailsAt(newton.ksp, failing)
+        assemble = newton._assemble_tangent
+
+        def counted(secant):
+            inject()
+            return assemble(secant)
+
+        monkeypatch.setattr(newton, "_assemble_tangent", counted)
+    else:
+        scene.set_load(1.0)
+        newton = scene.solver
+        scene.newton.snes.setMonitor(KrylovFailsAt(scene.newton.snes.getKSP(), failing))
+    result = newton.solve()
+    reference = tension_scene(comm, stiffening_law(beta=1000.0), SolverOptions(linear_solver="lu"))
+    reference.set_load(1.0)
+    assert reference.solver.solve().converged
+    if failing == 0:
+        assert result.converged and result.direct_retry and scene.newton.fallbacks == 1
+        assert scene.newton.linear == "gmres"
+        assert scene.reactions()[0] == pytest.approx(reference.reactions()[0], rel=1e-7)
+    else:
+        assert not result.converged and not result.direct_retry and scene.newton.fallbacks == 0
+        assert result.reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE
+        assert result.ksp_reason < 0 and result.iterations == failing
+
+
 class FullLoad:
     """The bordered constraint g = μ − 1 (`rockfrac_fx.bordered.Constraint`): the full load."""
 
