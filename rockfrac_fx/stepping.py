@@ -792,8 +792,13 @@ class LoadStepper:
                 self.on_step(record)
             elapsed = time.perf_counter() - t_start
             done = self.fraction - f_start
-            # past the peak λ may fall: the reaction's fall towards end_force_fraction is the progress
-            eta = f"ETA {elapsed * (1.0 - self.fraction) / done:6.1f} s" if done > 0 else "ETA —"
+            # the load fraction paces a run up to its peak only: past it λ falls and rises by the teeth
+            # of a saw-tooth path, and the reaction (F/F_peak) is the progress towards separation
+            past_peak = new is not None and abs(new[0]) < (1.0 - 1e-9) * self.peak_force
+            if past_peak:
+                eta = "ETA — (past the peak)"
+            else:
+                eta = f"ETA {elapsed * (1.0 - self.fraction) / done:6.1f} s" if done > 0 else "ETA —"
             energy = ""
             if new is not None:
                 share = abs(new[0]) / max(self.peak_force, 1e-300)

@@ -14,6 +14,7 @@ not to determine λ (the bordered solve stops at once): the step must start agai
 predictor.
 """
 
+import re
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
@@ -287,3 +288,22 @@ def test_dissipation_control_is_re_entered_at_the_last_phases_step():
     stepper.mode, stepper.amount = "load", 0.005         # a phase left Δτ = 0.005, then reloading
     stepper._adapt(load_step, 0.01, work=1.0)
     assert (stepper.mode, stepper.amount, stepper.first_amount) == ("dissipation", 0.005, 0.02)
+
+
+def test_the_progress_line_paces_a_run_by_its_load_up_to_its_peak_only():
+    """Up to the peak (the reaction at its largest so far) the ETA extrapolates the load fraction's
+    rate to λ = 1; past it λ falls and rises with the saw-teeth of the path and the line says so
+    instead of giving a time. The spring's load steps (0.1, 0.2: before its onset at 1/4) raise its
+    reaction k λ; resumed from a state whose peak was 10 (a reloading tooth past the peak), the same
+    rising steps are past the peak."""
+    for peak, paced in ((0.0, True), (10.0, False)):
+        lines = []
+        stepper = LoadStepper(Spring(), StepperOptions(initial_step=0.1, growth=1.0), log=lines.append)
+        stepper.peak_force = peak
+        stepper.run(max_steps=2)
+        progress = [line for line in lines if "ETA" in line]
+        assert len(progress) == 2, lines
+        if paced:
+            assert all(re.search(r"ETA +\d+\.\d s$", line) for line in progress), lines
+        else:
+            assert all(line.endswith("ETA — (past the peak)") for line in progress), lines
