@@ -74,25 +74,38 @@ def first_where(mask: np.ndarray) -> int | None:
     return int(np.argmax(mask)) if mask.any() else None
 
 
-def extrapolate(case: PaperCase, num: dict, grown: np.ndarray, peak: int) -> dict | None:
+def extrapolate(case: PaperCase, num: dict, grown: np.ndarray, peak: int, end_force: float = 0.01
+                ) -> dict | None:
     """Steps and wall time from the run's last step to its end at the rate of its last RATE_WINDOW
     steps, none of them before the peak (index `peak`) where the run is past it: a path past its peak
-    is not paced as the one before it (None: too few steps, or not moving towards its end)."""
+    is not paced as the one before it (None: too few steps, or not moving towards its end). A run that
+    ends in separation is paced by its crack growth to one section's area, and once it has that much
+    crack and still carries, by the fall of its reaction to `end_force` × the peak (its end): the
+    reaction rises and falls by saw-teeth many steps long, so the rate is that of the window's
+    second half's mean reaction over its first half's, and the distance is from the second half's."""
     last = len(num["step"]) - 1
     window = min(RATE_WINDOW, last - peak if peak < last else last)
     if window < 1:
         return None
     per_step = float(num["wall_s"][-window:].mean())
-    if case.end == SEPARATION:
-        what, history_of, goal = "crack growth", grown, case.section
-        to = f"a grown area of one section ({case.section:g} m²)"
+    if case.end == SEPARATION and grown[-1] < case.section:
+        what, to = "crack growth", f"a grown area of one section ({case.section:g} m²)"
+        rate, remaining = (grown[-1] - grown[-1 - window]) / window, case.section - grown[-1]
+    elif case.end == SEPARATION:
+        what, to = "fall of the reaction", f"a reaction of {end_force:g} × the peak (the run's end)"
+        half = window // 2
+        if half < 1:
+            return None
+        share = num["force"][-2 * half:] / num["force"][peak]
+        first, second = share[:half].mean(), share[half:].mean()
+        rate, remaining = (first - second) / half, second - end_force
     else:
-        what, history_of, goal = "load-fraction growth", num["lambda"], 1.0
-        to = "the paper's last load step (λ = 1)"
-    rate = (history_of[-1] - history_of[-1 - window]) / window
+        what, to = "load-fraction growth", "the paper's last load step (λ = 1)"
+        rate = (num["lambda"][-1] - num["lambda"][-1 - window]) / window
+        remaining = 1.0 - num["lambda"][-1]
     if not rate > 0:
         return None
-    steps = (goal - history_of[-1]) / rate
+    steps = remaining / rate
     lower = bool(case.end == FULL_LOAD and grown[-1] <= 0)
     kind = ("a lower bound: no growth yet, and a step of growth costs more than these" if lower else
             "at the present rate: an extrapolation, not a bound")
@@ -133,7 +146,7 @@ def analyse(name: str, out: Path, docs: Path) -> dict:
                  "damaged_cells": int(num["damaged_cells"][-1])},
         "paper_milestones": [{"label": label, "displacement": d} for label, d in case.paper],
         "extrapolation": None if summary.get("end") == "separated" or summary.get("completed") else
-        extrapolate(case, num, grown, peak),
+        extrapolate(case, num, grown, peak, summary["parameters"].get("end_force", 0.01)),
     }
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{name}_paper.json").write_text(json.dumps(result, indent=1))

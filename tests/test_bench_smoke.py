@@ -84,9 +84,9 @@ def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
     load fraction grows by exactly 0.005 per step from 0.4 (61 steps: λ = 0.705 at the last), 59 steps
     remain to λ = 1, at the mean wall time of the window (steps alternating 2 s and 4 s: 3 s), and with
     no growth it is a lower bound; a crack growing 0.002 m² per step is 1 − 0.12 m² short of one
-    section of 1 m²: 440 steps; a load fraction that does not rise, or falls after the peak (the rate
-is taken after it), gives no extrapolation. Tolerance
-    1e-9 relative: sums of 60 terms of binary fractions, round-off only."""
+    section of 1 m²: 440 steps, and past one section it is paced by the reaction's fall (below); a
+    load fraction that does not rise, or falls after the peak (the rate is taken after it), gives no
+    extrapolation. Tolerance 1e-9 relative: sums of 60 terms, round-off only."""
     monkeypatch.syspath_prepend(str(REPO / "bench"))      # its sibling modules
     cases = _bench_module("paper_cases")
     k = np.arange(1, 62, dtype=float)
@@ -101,6 +101,14 @@ is taken after it), gives no extrapolation. Tolerance
     ext = cases.extrapolate(separation, num, grown, 0)
     assert ext["steps_to_end"] == pytest.approx((1.0 - 0.12) / 0.002, rel=1e-9)
     assert ext["lower_bound"] is False
+    # one section grown and still carrying: past its peak at step 1 the reaction is 0.5 − 0.002 (k − 1)
+    # of it under saw-teeth of ±0.05 (period 2: the half-window means over steps 2–31 and 32–61
+    # cancel them), so it falls 0.002 a step from 0.5 − 0.002 × 45.5, the second half's mean, to 0.01
+    share = np.where(k == 1, 1.0, 0.5 - 0.002 * (k - 1) + np.where(k % 2 == 0, 0.05, -0.05))
+    carrying = {**num, "force": 100.0 * share}
+    ext = cases.extrapolate(separation, carrying, np.full_like(k, 1.2), 0, end_force=0.01)
+    assert ext["steps_to_end"] == pytest.approx((0.5 - 0.002 * 45.5 - 0.01) / 0.002, rel=1e-9)
+    assert "fall of the reaction" in ext["basis"]
     assert cases.extrapolate(load, {**num, "lambda": np.full_like(k, 0.5)}, np.zeros_like(k), 0) is None
     falling = {**num, "lambda": np.where(k < 50, 0.01 * k, 0.49 - 0.001 * (k - 49))}
     assert cases.extrapolate(load, falling, np.zeros_like(k), 48) is None      # past its peak
