@@ -331,7 +331,8 @@ class NewtonSolver:
         the start) and `attempt()` again with MUMPS: the start's own tangent defeats GAMG, and no step
         size changes that. A Krylov failure at a later iterate is returned as it is: that iterate has
         left the start's neighbourhood, and a smaller step (the stepper's cut-back) is the cheaper
-        remedy; a MUMPS redo of such a solve rarely converges (docs/linear_solvers.md)."""
+        remedy: on case 1's paper mesh the MUMPS redos of such solves ran to the iteration limit
+        without converging, at twice the cost (docs/performance.md)."""
         result = attempt()
         if not (self.falls_back and result.ksp_reason < 0 and result.iterations == 0):
             return result
