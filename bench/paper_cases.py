@@ -79,33 +79,38 @@ def extrapolate(case: PaperCase, num: dict, grown: np.ndarray, peak: int, end_fo
     """Steps and wall time from the run's last step to its end at the rate of its last RATE_WINDOW
     steps, none of them before the peak (index `peak`) where the run is past it: a path past its peak
     is not paced as the one before it (None: too few steps, or not moving towards its end). A run that
-    ends in separation is paced by its crack growth to one section's area, and once it has that much
-    crack and still carries, by the fall of its reaction to `end_force` × the peak (its end): the
-    reaction rises and falls by saw-teeth many steps long, so the rate is that of the window's
-    second half's mean reaction over its first half's, and the distance is from the second half's."""
+    ends in separation needs both a grown crack of one section's area and a reaction fallen to
+    `end_force` × its peak: each is paced at its own rate and the later one is the estimate. The
+    reaction rises and falls by saw-teeth many steps long, so its rate is that of the mean over the
+    window's second half against its first half's, and its distance is from the second half's mean."""
     last = len(num["step"]) - 1
     window = min(RATE_WINDOW, last - peak if peak < last else last)
     if window < 1:
         return None
     per_step = float(num["wall_s"][-window:].mean())
-    if case.end == SEPARATION and grown[-1] < case.section:
-        what, to = "crack growth", f"a grown area of one section ({case.section:g} m²)"
-        rate, remaining = (grown[-1] - grown[-1 - window]) / window, case.section - grown[-1]
-    elif case.end == SEPARATION:
-        what, to = "fall of the reaction", f"a reaction of {end_force:g} × the peak (the run's end)"
+    candidates = []           # (steps, what is paced, its rate per step, what it is paced to)
+    if case.end == SEPARATION:
+        if grown[-1] < case.section:
+            rate = (grown[-1] - grown[-1 - window]) / window
+            if rate > 0:
+                candidates.append(((case.section - grown[-1]) / rate, "crack growth", rate,
+                                   f"a grown area of one section ({case.section:g} m²)"))
         half = window // 2
-        if half < 1:
-            return None
-        share = num["force"][-2 * half:] / num["force"][peak]
-        first, second = share[:half].mean(), share[half:].mean()
-        rate, remaining = (first - second) / half, second - end_force
+        if half >= 1:
+            share = num["force"][-2 * half:] / num["force"][peak]
+            first, second = share[:half].mean(), share[half:].mean()
+            rate = (first - second) / half
+            if rate > 0:
+                candidates.append(((second - end_force) / rate, "fall of the reaction", rate,
+                                   f"a reaction of {end_force:g} × the peak (the run's end)"))
     else:
-        what, to = "load-fraction growth", "the paper's last load step (λ = 1)"
         rate = (num["lambda"][-1] - num["lambda"][-1 - window]) / window
-        remaining = 1.0 - num["lambda"][-1]
-    if not rate > 0:
+        if rate > 0:
+            candidates.append(((1.0 - num["lambda"][-1]) / rate, "load-fraction growth", rate,
+                               "the paper's last load step (λ = 1)"))
+    if not candidates:
         return None
-    steps = remaining / rate
+    steps, what, rate, to = max(candidates)
     lower = bool(case.end == FULL_LOAD and grown[-1] <= 0)
     kind = ("a lower bound: no growth yet, and a step of growth costs more than these" if lower else
             "at the present rate: an extrapolation, not a bound")

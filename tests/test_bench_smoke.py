@@ -84,13 +84,15 @@ def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
     load fraction grows by exactly 0.005 per step from 0.4 (61 steps: λ = 0.705 at the last), 59 steps
     remain to λ = 1, at the mean wall time of the window (steps alternating 2 s and 4 s: 3 s), and with
     no growth it is a lower bound; a crack growing 0.002 m² per step is 1 − 0.12 m² short of one
-    section of 1 m²: 440 steps, and past one section it is paced by the reaction's fall (below); a
-    load fraction that does not rise, or falls after the peak (the rate is taken after it), gives no
-    extrapolation. Tolerance 1e-9 relative: sums of 60 terms, round-off only."""
+    section of 1 m²: 440 steps; with one section grown the reaction's fall to 1 % paces the run
+    (below; each paced alone: the later of the two is the estimate); a load fraction that does not
+    rise, or falls after the peak (the rate is taken after it), gives no extrapolation. Tolerance
+    1e-9 relative: sums of 60 terms, round-off only."""
     monkeypatch.syspath_prepend(str(REPO / "bench"))      # its sibling modules
     cases = _bench_module("paper_cases")
     k = np.arange(1, 62, dtype=float)
-    num = {"step": k, "lambda": 0.4 + 0.005 * k, "wall_s": np.where(k % 2 == 0, 2.0, 4.0)}
+    num = {"step": k, "lambda": 0.4 + 0.005 * k, "wall_s": np.where(k % 2 == 0, 2.0, 4.0),
+           "force": np.ones_like(k)}      # a reaction that does not fall paces nothing
     load = cases.CASES["two_inclined_cracks"]
     ext = cases.extrapolate(load, num, np.zeros_like(k), 0)
     assert ext["steps_to_end"] == pytest.approx(59.0, rel=1e-9)
