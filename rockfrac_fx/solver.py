@@ -205,7 +205,7 @@ class NewtonSolver:
             self.A.setNearNullSpace(compat.rigid_body_modes(u.function_space))
         self._set_options(self.linear)
         self.snes = self._create_snes()
-        self.fallbacks = 0           # solves retried with MUMPS after their Krylov solve failed
+        self.fallbacks = 0           # solves redone with MUMPS after their first Krylov solve failed
 
     def _resolve(self, kind: str) -> str:
         """The linear solver a choice stands for on this problem ("auto": by the number of unknowns)."""
@@ -321,7 +321,8 @@ class NewtonSolver:
 
     @property
     def falls_back(self) -> bool:
-        """Whether a failed Krylov solve is retried with MUMPS ("auto" above AUTO_DOFS)."""
+        """Whether a solve whose first Krylov solve fails is redone with MUMPS ("auto" above AUTO_DOFS;
+        `solve_with_fallback`)."""
         return self.options.linear_solver == "auto" and self._resolve("auto") != "lu"
 
     def solve_with_fallback(self, attempt: Callable[[], SolveResult], restart: Callable[[], None]
