@@ -4,8 +4,11 @@ import argparse
 import csv
 import json
 import math
+import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -42,8 +45,17 @@ def run_budgeted(script: str, args: list[str], out: Path, budget: float, ranks: 
         except subprocess.TimeoutExpired:
             subprocess.run(["pkill", "-KILL", "-f", str(out)], check=False)
             proc.wait()
+            remove_session_dir(proc.pid)
             code = None
     return code, time.perf_counter() - start
+
+
+def remove_session_dir(pid: int) -> None:
+    """Remove what a killed `mpirun` of process id `pid` left: Open MPI's launcher (PRRTE) keeps its
+    session directory, prterun.<host>.<pid>.<uid>, in the temporary directory, and a later mpirun that
+    is given the same process id then fails to start (PMIX_ERR_EXISTS)."""
+    for stale in Path(tempfile.gettempdir()).glob(f"prterun.*.{pid}.{os.getuid()}"):
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 def history(out: Path) -> list[dict]:
