@@ -339,18 +339,11 @@ class BorderedNewton:
         self.u.x.scatter_forward()
 
     def solve(self, max_iterations: int | None = None, secant: bool = False) -> SolveResult:
-        """`_solve`, with the Newton solver's fallback to MUMPS (`NewtonSolver.solve_with_fallback`)."""
-        start, mu = compat.petsc_vec(self.u).copy(), self.load.get()
-
-        def restart() -> None:
-            start.copy(compat.petsc_vec(self.u))
-            self.u.x.scatter_forward()
-            self.load.set(mu)
-
-        try:
-            return self.newton.solve_with_fallback(lambda: self._solve(max_iterations, secant), restart)
-        finally:
-            start.destroy()
+        """`_solve`, with the Newton solver's fallback to MUMPS (`NewtonSolver.solve_with_fallback`),
+        which restarts from μ at the start too."""
+        mu = self.load.get()
+        return self.newton.solve_with_fallback(lambda: self._solve(max_iterations, secant),
+                                               lambda: self.load.set(mu))
 
     def _solve(self, max_iterations: int | None, secant: bool) -> SolveResult:
         """Bordered Newton from the current (u, μ); on return they hold the last iterate.

@@ -325,21 +325,31 @@ class NewtonSolver:
         `solve_with_fallback`)."""
         return self.options.linear_solver == "auto" and self._resolve("auto") != "lu"
 
-    def solve_with_fallback(self, attempt: Callable[[], SolveResult], restart: Callable[[], None]
-                            ) -> SolveResult:
+    def solve_with_fallback(self, attempt: Callable[[], SolveResult],
+                            restore: Callable[[], None] | None = None) -> SolveResult:
         """`attempt()`, a Newton solve from the current state with this problem's linear solver; where
-        it falls back ("auto") and the Krylov solve of its first iteration failed, `restart()` (back to
-        the start) and `attempt()` again with MUMPS: the start's own tangent defeats GAMG, and no step
-        size changes that. A Krylov failure at a later iterate is returned as it is: that iterate has
-        left the start's neighbourhood, and a smaller step (the stepper's cut-back) is the cheaper
-        remedy: on case 1's paper mesh the MUMPS redos of such solves ran to the iteration limit
-        without converging, at twice the cost (docs/performance.md)."""
-        result = attempt()
-        if not (self.falls_back and result.ksp_reason < 0 and result.iterations == 0):
-            return result
-        restart()
-        with self.direct():
-            return replace(attempt(), direct_retry=True)
+        it falls back ("auto") and the Krylov solve of its first iteration failed, u back at its start
+        (and `restore()`: what else the attempt moved, e.g. a bordered solve's load) and `attempt()`
+        again with MUMPS: the start's own tangent defeats GAMG, and no step size changes that. A Krylov
+        failure at a later iterate is returned as it is: that iterate has left the start's
+        neighbourhood, and a smaller step (the stepper's cut-back) is the cheaper remedy: on case 1's
+        paper mesh the MUMPS redos of such solves ran to the iteration limit without converging, at
+        twice the cost (docs/performance.md)."""
+        if not self.falls_back:
+            return attempt()
+        start = compat.petsc_vec(self.u).copy()
+        try:
+            result = attempt()
+            if not (result.ksp_reason < 0 and result.iterations == 0):
+                return result
+            start.copy(compat.petsc_vec(self.u))
+            self.u.x.scatter_forward()
+            if restore is not None:
+                restore()
+            with self.direct():
+                return replace(attempt(), direct_retry=True)
+        finally:
+            start.destroy()
 
     def observe_force(self, norm: float) -> None:
         """Raise the force scale (the round-off floor of the absolute tolerance) to `norm`."""
@@ -392,16 +402,7 @@ class NewtonSolver:
         iterations take full steps (line search "basic"): a fixed-point iteration on the secant
         stiffness, which finds the post-snap-back equilibrium where damped Newton stalls. With "auto",
         `solve_with_fallback`."""
-        start = compat.petsc_vec(self.u).copy()
-
-        def restart() -> None:
-            start.copy(compat.petsc_vec(self.u))
-            self.u.x.scatter_forward()
-
-        try:
-            return self.solve_with_fallback(lambda: self._solve(max_iterations, secant), restart)
-        finally:
-            start.destroy()
+        return self.solve_with_fallback(lambda: self._solve(max_iterations, secant))
 
     def _solve(self, max_iterations: int | None, secant: bool) -> SolveResult:
         compat.petsc_vec(self.u).copy(self.x)

@@ -390,11 +390,14 @@ class LoadStepper:
     # phases ---------------------------------------------------------------------------------------
     def _solve(self, solver: Solver, max_iterations: int | None = None, secant: bool = False) -> _Outcome:
         result = self.last_result = solver.solve(max_iterations, secant)
-        direct = "MUMPS: the Krylov solve of the first iteration had failed" if result.direct_retry else ""
         why = "" if result.converged else f"Newton {result.reason_name} (KSP {result.ksp_reason_name})"
-        if direct and why:
-            why += f" with {direct}"
-        notes = [f"solved with {direct}"] if direct and not why else []
+        notes = []
+        if result.direct_retry:
+            redo = "MUMPS: the Krylov solve of the first iteration had failed"
+            if why:
+                why += f" with {redo}"
+            else:
+                notes.append(f"solved with {redo}")
         return _Outcome(result.converged, why, result, result.iterations, result.linear_iterations,
                         notes=notes)
 
