@@ -50,7 +50,7 @@ def tangent(load: float):
     """The assembled VMIB tangent of case 1 at `load` of its full displacement, and a right-hand
     side."""
     newton = loaded_case1(load).newton
-    newton.assemble_tangent(newton.A)
+    newton.assemble_tangent()
     b = newton.A.createVecLeft()
     b.setRandom()
     return newton.A, b, newton.A.getSize()[0]

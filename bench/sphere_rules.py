@@ -359,6 +359,7 @@ class AssemblyBench:
 
         from meshes.box import box_mesh
         from rockfrac_fx import compat
+        from rockfrac_fx.form_matrix import FormMatrix
         from rockfrac_fx.materials import elastic
         from rockfrac_fx.scene import CELL_QUADRATURE
 
@@ -377,7 +378,7 @@ class AssemblyBench:
         E, nu = fem.Constant(self.domain, params.E), fem.Constant(self.domain, params.nu)
         sigma = elastic.stress(self.eps, E, nu)
         self.elastic, self.elastic_compile = self._compile(sigma)
-        self.A_el = compat.create_matrix(self.elastic)
+        self.A_el = FormMatrix(self.elastic, [])
 
     def _jacobian(self, sigma):
         import ufl
@@ -406,11 +407,9 @@ class AssemblyBench:
         return a, {"seconds": seconds, "cache": "fresh (empty cache dir)", "c_source_bytes": c_bytes}
 
     def _time(self, A, a) -> tuple[float, float]:
-        """(CPU seconds of this process, wall seconds) of one assembly."""
-        from rockfrac_fx import compat
-
+        """(CPU seconds of this process, wall seconds) of one assembly of `a` into the FormMatrix A."""
         c, t = time.process_time(), time.perf_counter()
-        compat.assemble_matrix(A, a, [])
+        A.assemble(a)
         return time.process_time() - c, time.perf_counter() - t
 
     def run(self, rule, repeats: int) -> dict:
@@ -419,7 +418,7 @@ class AssemblyBench:
         The quoted times are CPU times of this (single-threaded) process: on a shared machine the wall
         time also counts the time slices given to other processes. Wall times are kept alongside.
         """
-        from rockfrac_fx import compat
+        from rockfrac_fx.form_matrix import FormMatrix
         from rockfrac_fx.materials.vmib import VMIB
 
         t = time.perf_counter()
@@ -430,7 +429,7 @@ class AssemblyBench:
         build = time.perf_counter() - t
         a, comp = self._compile(sigma)
         t = time.perf_counter()
-        A = compat.create_matrix(a)
+        A = FormMatrix(a, [])
         create = time.perf_counter() - t
         first = self._time(A, a)[1]
         self._time(self.A_el, self.elastic)  # warm-up
@@ -438,7 +437,7 @@ class AssemblyBench:
         for _ in range(repeats):  # interleaved, so that drifts of the machine hit both alike
             el.append(self._time(self.A_el, self.elastic))
             vm.append(self._time(A, a))
-        norm = A.norm()
+        norm = A.mat.norm()
         A.destroy()
         if not math.isfinite(norm):
             raise RuntimeError(f"{rule.name}: the assembled VMIB Jacobian is not finite")

@@ -85,12 +85,14 @@ class Box:
     """A unit box of `nodes`³ nodes at a uniaxial strain 0.8 ε_t, and its elastic baseline forms."""
 
     def __init__(self, nodes: int):
+        import dolfinx.fem.petsc
         import ufl
         from dolfinx import fem
         from mpi4py import MPI
 
         from meshes.box import box_mesh
         from rockfrac_fx import compat
+        from rockfrac_fx.form_matrix import FormMatrix
         from rockfrac_fx.materials import elastic
         from rockfrac_fx.materials.vmib import VMIBParameters
         from rockfrac_fx.scene import CELL_QUADRATURE
@@ -109,7 +111,17 @@ class Box:
                                fem.Constant(self.domain, self.params.nu))
         F = ufl.inner(sigma, elastic.strain(self.v)) * self.dx
         self.elastic = compat.form(ufl.derivative(F, self.u, self.du))
-        self.A_elastic = compat.create_matrix(self.elastic)
+        self.A_elastic = FormMatrix(self.elastic, [])
+        self.A_elastic_petsc = dolfinx.fem.petsc.create_matrix(self.elastic)
+
+    def elastic_petsc(self) -> None:
+        """The elastic Jacobian through DOLFINx's PETSc assembly (every element matrix inserted with
+        MatSetValuesLocal): the reference FormMatrix is measured against."""
+        import dolfinx.fem.petsc
+
+        self.A_elastic_petsc.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(self.A_elastic_petsc, self.elastic)
+        self.A_elastic_petsc.assemble()
 
     def forms(self, rule, assembly: str):
         """(material, compiled residual, compiled Jacobian, refresh of the residual's fields, refresh of
@@ -134,16 +146,19 @@ class Box:
 
 def assembly_speed(box: Box, rule, repeats: int) -> dict:
     """Interleaved timings of the elastic, form and expression Jacobians and residuals for `rule`."""
+    import dolfinx.fem.petsc
+
     from rockfrac_fx import compat
+    from rockfrac_fx.form_matrix import FormMatrix
 
     built = {path: box.forms(rule, path) for path in PATHS}
-    A = {path: compat.create_matrix(built[path][2]) for path in PATHS}
+    A = {path: FormMatrix(built[path][2], []) for path in PATHS}
     b = {path: compat.create_vector(built[path][1]) for path in PATHS}
 
     def jacobian(path):
         _, _, a, _, refresh = built[path]
         refresh()
-        compat.assemble_matrix(A[path], a, [])
+        A[path].assemble(a)
 
     def residual(path):
         _, L, _, refresh, _ = built[path]
@@ -154,23 +169,30 @@ def assembly_speed(box: Box, rule, repeats: int) -> dict:
 
     _, _, _, _, refresh_tangent = built["expression"]
     a_fast = built["expression"][2]
-    samples = {key: [] for key in ("elastic", "form", "expression", "expression_tangent_field",
-                                   "expression_matrix", "form_residual", "expression_residual")}
+    samples = {key: [] for key in ("elastic", "elastic_petsc", "form", "expression",
+                                   "expression_tangent_field", "expression_matrix", "form_residual",
+                                   "expression_residual")}
     for path in PATHS:                      # warm-up (first assemblies allocate)
         jacobian(path)
         residual(path)
     for _ in range(repeats):
-        samples["elastic"].append(cpu_wall(lambda: compat.assemble_matrix(box.A_elastic, box.elastic, [])))
+        samples["elastic"].append(cpu_wall(lambda: box.A_elastic.assemble(box.elastic)))
+        samples["elastic_petsc"].append(cpu_wall(box.elastic_petsc))
         for path in PATHS:
             samples[path].append(cpu_wall(lambda p=path: jacobian(p)))
             samples[f"{path}_residual"].append(cpu_wall(lambda p=path: residual(p)))
         samples["expression_tangent_field"].append(cpu_wall(refresh_tangent))
-        samples["expression_matrix"].append(cpu_wall(lambda: compat.assemble_matrix(A["expression"], a_fast,
-                                                                                       [])))
-    D = A["form"].copy()
-    D.axpy(-1.0, A["expression"])
-    agreement = {"jacobian": D.norm() / A["form"].norm(),
-                 "residual": (b["form"] - b["expression"]).norm() / b["form"].norm()}
+        samples["expression_matrix"].append(cpu_wall(lambda: A["expression"].assemble(a_fast)))
+    D = A["form"].mat.copy()
+    D.axpy(-1.0, A["expression"].mat)
+    reference = dolfinx.fem.petsc.assemble_matrix(a_fast)
+    reference.assemble()
+    reference.axpy(-1.0, A["expression"].mat)
+    agreement = {"jacobian": D.norm() / A["form"].mat.norm(),
+                 "residual": (b["form"] - b["expression"]).norm() / b["form"].norm(),
+                 "petsc_assembly": reference.norm() / A["expression"].mat.norm()}
+    for matrix in (D, reference):
+        matrix.destroy()
     for path in PATHS:
         A[path].destroy()
         b[path].destroy()
@@ -247,7 +269,7 @@ def load_step(nodes: int, rule_name: str, steps: int) -> dict:
     ksp = n.create_ksp()
 
     def assemble_and_solve():
-        n.assemble_tangent(n.A)
+        n.assemble_tangent()
         n.assemble_residual(n.b)
         ksp.setOperators(n.A, n.A)
         ksp.solve(n.b, n.x)
@@ -299,19 +321,26 @@ def write_markdown(res: dict, md_path: Path, json_path: Path) -> None:
         f"{rows[0]['speed']['cells']:,} tetrahedra, uniaxial strain 0.8 ε_t, history committed there)",
         "",
         "| rule | directions | form Jacobian [ns/cd] | expression Jacobian [ns/cd] | of which the tangent "
-        "Expression | of which the field form's assembly | elastic Jacobian [ns/cd] | net form / expression "
+        "Expression | of which the field form's assembly | elastic Jacobian [ns/cd] | elastic through PETSc "
+        "insertion [ns/cd] | net form / expression "
         "[ns/cd] | Jacobian speed-up | residual speed-up | agreement (Jacobian / residual) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         sp = r["speed"]
         per, net = sp["ns_per_cell_direction"], sp["net_ns_per_cell_direction"]
         L.append(f"| {r['name']} | {sp['directions']} | {per['form']:.0f} | {per['expression']:.0f} | "
                  f"{per['expression_tangent_field']:.0f} | {per['expression_matrix']:.0f} | "
-                 f"{per['elastic']:.0f} | {net['form']:.0f} / {net['expression']:.0f} | "
+                 f"{per['elastic']:.0f} | {per['elastic_petsc']:.0f} | "
+                 f"{net['form']:.0f} / {net['expression']:.0f} | "
                  f"{sp['speedup']:.2f}× | {sp['residual_speedup']:.2f}× | "
                  f"{sp['agreement']['jacobian']:.1e} / {sp['agreement']['residual']:.1e} |")
     L += [
+        "",
+        "Every matrix is assembled as the solvers assemble it, through `FormMatrix` (DOLFINx's own CSR "
+        "matrix, its values then moved into the PETSc matrix row by row; docs/design.md, \"Matrix "
+        "assembly\"); the column *elastic through PETSc insertion* is the same elastic Jacobian assembled "
+        "by DOLFINx's PETSc assembly, which inserts every element matrix into PETSc.",
         "",
         "ns/cd: the median CPU time of one assembly over (cells × directions stored); *net*: minus the "
         "elastic Jacobian's, the part a law's directions cost; the expression Jacobian is its tangent "
@@ -384,9 +413,19 @@ def reading(res: dict) -> list[str]:
     L.append(f"- A pre-peak load step: {step['expression']['ratio_to_elastic']:.2f}× one elastic assembly + "
              f"solve on the expression path, {step['form']['ratio_to_elastic']:.2f}× on the form path "
              "(LU factorisations are the same on both and weigh more the larger the mesh).")
-    worst = max(max(r["speed"]["agreement"].values()) for r in rows)
+    worst = max(max(r["speed"]["agreement"][k] for k in ("jacobian", "residual")) for r in rows)
     L.append(f"- The two paths assemble the same matrices and vectors: at most {worst:.1e} apart (round-off; "
              "tests/test_vmib_fast.py holds them to 1e-12).")
+    if DEFAULT_RULE in by:
+        sp = by[DEFAULT_RULE]
+        per = sp["ns_per_cell_direction"]
+        L.append(f"- `FormMatrix` against DOLFINx's PETSc assembly, the elastic Jacobian: "
+                 f"{per['elastic']:.0f} against {per['elastic_petsc']:.0f} ns/cd "
+                 f"({per['elastic_petsc'] / per['elastic']:.2f}× "
+                 "faster); most of the PETSc route's time is the insertion of the 12×12 element matrices. "
+                 "The matrices agree to "
+                 f"{max(r['speed']['agreement']['petsc_assembly'] for r in rows):.1e} (one process: the same "
+                 "sums in the same order).")
     return L
 
 

@@ -302,12 +302,12 @@ class BorderedNewton:
         matrix, Dirichlet rows and columns the identity; returns its form (for the load's rate)."""
         n = self.newton
         if secant or self._tangent_ufl is None:
-            n.assemble_tangent(n.A, secant)
+            n.assemble_tangent(secant)
             return n.tangent_form(secant)
         if self._tangent is None:
             self._tangent = compat.form(self._tangent_ufl.form)
         self._tangent_ufl.refresh()
-        compat.assemble_matrix(n.A, self._tangent, n.bcs)
+        n.matrix.assemble(self._tangent)
         return self._tangent
 
     def _evaluate(self) -> tuple[float, float, float]:

@@ -66,19 +66,8 @@ def form(expr: ufl.Form) -> fem.Form:
     return fem.form(expr)
 
 
-def create_matrix(a: fem.Form) -> PETSc.Mat:
-    return dolfinx.fem.petsc.create_matrix(a)
-
-
 def create_vector(L: fem.Form) -> PETSc.Vec:
     return dolfinx.fem.petsc.create_vector(L)  # 0.10: takes the function space
-
-
-def assemble_matrix(A: PETSc.Mat, a: fem.Form, bcs: list[fem.DirichletBC]) -> None:
-    """Assemble `a` into A with Dirichlet rows/columns set to identity."""
-    A.zeroEntries()
-    dolfinx.fem.petsc.assemble_matrix(A, a, bcs=bcs)
-    A.assemble()
 
 
 def assemble_residual(

@@ -35,6 +35,7 @@ from dolfinx import fem
 from petsc4py import PETSc
 
 from rockfrac_fx import compat
+from rockfrac_fx.form_matrix import FormMatrix
 from rockfrac_fx.state import State
 from rockfrac_fx.validate import check_choice, check_finite_range, check_int_range
 
@@ -195,7 +196,8 @@ class NewtonSolver:
         self.a = compat.form(J)
         self.a_secant = compat.form(J_secant) if J_secant is not None else None
         self._use_secant = False
-        self.A = compat.create_matrix(self.a)
+        self.matrix = FormMatrix(self.a, bcs)
+        self.A = self.matrix.mat
         self.b = compat.create_vector(self.L)
         self.x = compat.petsc_vec(u).duplicate()
         self.prefix = prefix or f"rockfrac_{next(_prefix_counter)}_"
@@ -281,13 +283,13 @@ class NewtonSolver:
         self.fields.update_stress()
         compat.assemble_vector(f, self.L)
 
-    def assemble_tangent(self, A: PETSc.Mat, secant: bool = False) -> None:
-        """The tangent at the current u (or the secant operator) into A, Dirichlet rows and columns
+    def assemble_tangent(self, secant: bool = False) -> None:
+        """The tangent at the current u (or the secant operator) into `A`, Dirichlet rows and columns
         the identity."""
         form = self.tangent_form(secant)
         if form is self.a:
             self.fields.update_tangent()
-        compat.assemble_matrix(A, form, self.bcs)
+        self.matrix.assemble(form)
 
     def tangent_form(self, secant: bool = False) -> fem.Form:
         return self.a_secant if secant and self.has_secant else self.a
@@ -385,7 +387,7 @@ class NewtonSolver:
 
     def _jacobian(self, snes: PETSc.SNES, x: PETSc.Vec, A: PETSc.Mat, P: PETSc.Mat) -> None:
         """At the x of the last residual evaluation (newtonls), which u holds."""
-        self.assemble_tangent(A, self._use_secant)
+        self.assemble_tangent(self._use_secant)
 
     def _set_line_search(self, kind: str) -> None:
         PETSc.Options().setValue(self.prefix + "snes_linesearch_type", kind)

@@ -309,7 +309,7 @@ def test_direct_solves_are_reproducible(comm):
                   SolverOptions(linear_solver="lu"))
     scene.set_load(1.0)
     newton = scene.newton
-    newton.assemble_tangent(newton.A)
+    newton.assemble_tangent()
     newton.assemble_residual(newton.b)
     solutions = []
     for _ in range(4):

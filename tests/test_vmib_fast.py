@@ -80,7 +80,7 @@ def assembled(scene: Scene, loading: bool = False) -> tuple[np.ndarray, PETSc.Ma
     if loading:
         scene.path.solver._assemble_tangent(secant=False)
     else:
-        newton.assemble_tangent(newton.A)
+        newton.assemble_tangent()
     return b.array.copy(), newton.A.copy()
 
 
