@@ -149,11 +149,9 @@ def test_volume_control_restarts_with_its_pressure(history, injected, module_tmp
     the same steps and cuts, the same pressures, volumes and compliances (1e-12: the checkpoint holds
     the displacement, the bond history, the cut cells, the pressure, the reference compliance and the
     force scale exactly, and the solves are reproducible on any rank count — solver.py, "lu"), and the
-    same mechanism flag. Not on 3 or more ranks: there PETSc adds the off-process contributions of the
-    assembled matrix in the order their messages arrive, so two runs differ at round-off from the first
-    assembly on (docs/reliability.md)."""
-    if MPI.COMM_WORLD.size > 2:
-        pytest.xfail("matrix assembly on 3+ ranks sums off-process entries in arrival order")
+    same mechanism flag. On every rank count: on 3 or more ranks it failed while PETSc summed the
+    off-process contributions of the tangent in the order their messages arrived; `FormMatrix` sums
+    them in a fixed order (docs/reliability.md)."""
     first = Path(module_tmp) / "hydraulic_fractures_volume"
     out = Path(module_tmp) / "hydraulic_fractures_volume_restart"
     assert main([*volume_args(history), "--restart", str(first), "--out", str(out)]) == 0
