@@ -296,21 +296,21 @@ def tangent(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history
         a = k * eps_n * pi + r * s
         b = ufl.diff(g, normal_strain) * pi + 2 * ufl.diff(g, shear_sq) * s
         rank = rank + float(weights[i]) * ufl.outer(a, b)
-    for a_ in range(6):
-        for b_ in range(a_, 6):
-            moment[a_, b_] = _weighted_sum(weights * p[:, a_] * p[:, b_], integrities)
-    for i_ in range(3):
-        for j_ in range(i_, 3):
-            second[i_][j_] = second[j_][i_] = _weighted_sum(weights * directions[:, i_] * directions[:, j_],
-                                                           integrities)
+    for alpha in range(6):
+        for beta in range(alpha, 6):
+            moment[alpha, beta] = _weighted_sum(weights * p[:, alpha] * p[:, beta], integrities)
+    for row in range(3):
+        for col in range(row, 3):
+            coefficients = weights * directions[:, row] * directions[:, col]
+            second[row][col] = second[col][row] = _weighted_sum(coefficients, integrities)
     M2 = ufl.as_matrix(second)
-    columns = []
-    for i_, j_ in MANDEL_PAIRS:
+    columns = []                                       # columns[β] = m(sym(M₂ E_β)), E_β: m(E_β) = e_β
+    for row, col in MANDEL_PAIRS:
         unit = np.zeros((3, 3))
-        unit[i_, j_] = unit[j_, i_] = 1.0 if i_ == j_ else 1.0 / math.sqrt(2.0)
+        unit[row, col] = unit[col, row] = 1.0 if row == col else 1.0 / math.sqrt(2.0)
         columns.append(mandel_entries(ufl.sym(ufl.dot(M2, ufl.as_matrix(unit.tolist())))))
-    return ufl.as_matrix([[(k - r) * moment[min(a_, b_), max(a_, b_)] + r * columns[b_][a_] + rank[a_, b_]
-                           for b_ in range(6)] for a_ in range(6)])
+    return ufl.as_matrix([[(k - r) * moment[min(alpha, beta), max(alpha, beta)] + r * columns[beta][alpha]
+                           + rank[alpha, beta] for beta in range(6)] for alpha in range(6)])
 
 
 def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, stretch=None,
