@@ -80,29 +80,36 @@ def extrapolate(case: PaperCase, num: dict, grown: np.ndarray, peak: int, end_fo
     steps, none of them before the peak (index `peak`) where the run is past it: a path past its peak
     is not paced as the one before it (None: too few steps, or not moving towards its end). A run that
     ends in separation needs both a grown crack of one section's area and a reaction fallen to
-    `end_force` × its peak: each is paced at its own rate and the later one is the estimate. The
-    reaction rises and falls by saw-teeth many steps long, so its rate is that of the mean over the
-    window's second half against its first half's, and its distance is from the second half's mean."""
+    `end_force` × its peak: each is paced at its own rate and the later one is the estimate. A
+    compression run ends at the paper's last load step (λ = 1) or, past its peak, at that fall of the
+    reaction, whichever comes first: the earlier one is the estimate. Past a peak the reaction and λ
+    rise and fall by saw-teeth many steps long, so their rates are those of the mean over the window's
+    second half against its first half's, and their distances are from the second half's mean."""
     last = len(num["step"]) - 1
     window = min(RATE_WINDOW, last - peak if peak < last else last)
     if window < 1:
         return None
     per_step = float(num["wall_s"][-window:].mean())
+    half = window // 2
+    past = peak < last and num["force"][-1] < num["force"][peak]
     candidates = []           # (steps, what is paced, its rate per step, what it is paced to)
+    if half >= 1 and (case.end == SEPARATION or past):
+        second, change = _halves(num["force"] / num["force"][peak], half)
+        if change < 0:
+            candidates.append(((second - end_force) / -change, "fall of the reaction", -change,
+                               f"a reaction of {end_force:g} × the peak (the run's end)"))
     if case.end == SEPARATION:
         if grown[-1] < case.section:
             rate = (grown[-1] - grown[-1 - window]) / window
             if rate > 0:
                 candidates.append(((case.section - grown[-1]) / rate, "crack growth", rate,
                                    f"a grown area of one section ({case.section:g} m²)"))
-        half = window // 2
+    elif past:
         if half >= 1:
-            share = num["force"][-2 * half:] / num["force"][peak]
-            first, second = share[:half].mean(), share[half:].mean()
-            rate = (first - second) / half
+            second, rate = _halves(num["lambda"], half)
             if rate > 0:
-                candidates.append(((second - end_force) / rate, "fall of the reaction", rate,
-                                   f"a reaction of {end_force:g} × the peak (the run's end)"))
+                candidates.append(((1.0 - second) / rate, "load-fraction growth (half-window means)", rate,
+                                   "the paper's last load step (λ = 1)"))
     else:
         rate = (num["lambda"][-1] - num["lambda"][-1 - window]) / window
         if rate > 0:
@@ -110,7 +117,7 @@ def extrapolate(case: PaperCase, num: dict, grown: np.ndarray, peak: int, end_fo
                                "the paper's last load step (λ = 1)"))
     if not candidates:
         return None
-    steps, what, rate, to = max(candidates)
+    steps, what, rate, to = max(candidates) if case.end == SEPARATION else min(candidates)
     lower = bool(case.end == FULL_LOAD and grown[-1] <= 0)
     kind = ("a lower bound: no growth yet, and a step of growth costs more than these" if lower else
             "at the present rate: an extrapolation, not a bound")
@@ -118,6 +125,12 @@ def extrapolate(case: PaperCase, num: dict, grown: np.ndarray, peak: int, end_fo
             "wall_s": float(steps * per_step),
             "basis": f"the last {window} steps' mean {what} ({rate:.3g} per step) and wall time "
                      f"({per_step:.2f} s per step), to {to}, {kind}"}
+
+
+def _halves(values: np.ndarray, half: int) -> tuple[float, float]:
+    """(the mean of the last `half` values, its change per step from the mean of the `half` before)."""
+    first, second = values[-2 * half:-half].mean(), values[-half:].mean()
+    return float(second), float((second - first) / half)
 
 
 def analyse(name: str, out: Path, docs: Path) -> dict:

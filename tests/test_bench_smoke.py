@@ -86,8 +86,9 @@ def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
     no growth it is a lower bound; a crack growing 0.002 m² per step is 1 − 0.12 m² short of one
     section of 1 m²: 440 steps; with one section grown the reaction's fall to 1 % paces the run
     (below; each paced alone: the later of the two is the estimate); a load fraction that does not
-    rise, or falls after the peak (the rate is taken after it), gives no extrapolation. Tolerance
-    1e-9 relative: sums of 60 terms, round-off only."""
+    rise, or falls after the peak (the rate is taken after it), gives no extrapolation; past the peak
+    a compression run is paced by half-window means and ends at the earlier of λ = 1 and the
+    reaction's fall (below). Tolerance 1e-9 relative: sums of 60 terms, round-off only."""
     monkeypatch.syspath_prepend(str(REPO / "bench"))      # its sibling modules
     cases = _bench_module("paper_cases")
     k = np.arange(1, 62, dtype=float)
@@ -114,6 +115,21 @@ def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
     assert cases.extrapolate(load, {**num, "lambda": np.full_like(k, 0.5)}, np.zeros_like(k), 0) is None
     falling = {**num, "lambda": np.where(k < 50, 0.01 * k, 0.49 - 0.001 * (k - 49))}
     assert cases.extrapolate(load, falling, np.zeros_like(k), 48) is None      # past its peak
+    # a compression run past its peak (step 1) whose λ climbs 0.005 a step under saw-teeth of ±0.05:
+    # half-window means (steps 2–31 and 32–61) cancel the teeth, so λ is 0.4 + 0.005 × 45.5 and 74.5
+    # steps short of 1 (end-to-end over the window a tooth would move the estimate by 0.1/0.005 steps)
+    teeth = np.where(k % 2 == 0, 0.05, -0.05)
+    climbing = {**num, "lambda": 0.4 + 0.005 * (k - 1) + teeth, "force": np.where(k == 1, 1.0, 0.99)}
+    ext = cases.extrapolate(load, climbing, np.full_like(k, 0.3), 0)
+    assert ext["steps_to_end"] == pytest.approx(74.5, rel=1e-9)
+    assert "load-fraction growth" in ext["basis"] and ext["lower_bound"] is False
+    # ... and whose reaction falls 0.01 a step from 0.9 of its peak: it reaches 1 % of the peak after
+    # (0.9 − 0.455 − 0.01)/0.01 = 43.5 steps, before λ reaches 1: the run ends there, the earlier end
+    share = np.where(k == 1, 1.0, 0.9 - 0.01 * (k - 1) + teeth)
+    ext = cases.extrapolate(load, {**climbing, "force": 100.0 * share}, np.full_like(k, 0.3), 0,
+                            end_force=0.01)
+    assert ext["steps_to_end"] == pytest.approx(43.5, rel=1e-9)
+    assert "fall of the reaction" in ext["basis"]
 
 
 @pytest.mark.serial
