@@ -10,9 +10,12 @@ DG0 fields, and the bulk forms only read them:
 
 b the element partition's bulk factor (docs/design.md, "The fast VMIB assembly"). Both fields are kept in
 Mandel notation, [ε₁₁, ε₂₂, ε₃₃, √2 ε₂₃, √2 ε₁₃, √2 ε₁₂], so that σ : ε is a dot product of 6-vectors and
-C a 6×6 matrix (not symmetric in general: a softening tangent has no major symmetry), C = ∂m(σ)/∂m(ε).
-The law gives both as UFL of the strain (`StressLaw`, `TangentLaw`): VMIB's tangent is organised by
-bonds (`rockfrac_fx.materials.vmib.tangent`), equal to the derivative of its stress to round-off.
+C a 6×6 matrix (not symmetric in general: a softening tangent has no major symmetry). C comes from
+ufl.diff of σ with respect to the six independent strain components as a `ufl.variable`, the law
+evaluated at the symmetric tensor made of them: entry by entry the strain the form path and the history
+see (no √2 round trip), so a bond at its history's tie decides alike; moving an off-diagonal component
+moves ε_kl and ε_lk together, the derivative along a symmetric δε that `ufl.derivative` takes through u
+in the form path.
 
 The fields are functions of u and the law's history, not state: a checkpoint or a rollback carries
 neither, and whoever assembles a form that reads them refreshes them first from the current u
@@ -32,46 +35,60 @@ from dolfinx import fem, mesh
 from rockfrac_fx import compat
 
 _R2 = math.sqrt(2.0)
-MANDEL_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))   # Mandel index -> (i, j)
+_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))   # Mandel index -> (i, j)
 
 StressLaw = Callable[[ufl.core.expr.Expr], ufl.core.expr.Expr]
 """ε -> σ(ε): a law's UFL stress of a symmetric UFL strain tensor (its history bound in)."""
-TangentLaw = Callable[[ufl.core.expr.Expr], ufl.core.expr.Expr]
-"""ε -> C(ε) = ∂m(σ)/∂m(ε): a law's UFL Mandel 6×6 tangent at a symmetric UFL strain tensor."""
-
-
-def mandel_entries(t) -> list:
-    """The six Mandel entries of a symmetric 3×3 tensor, UFL or numpy (off-diagonal entries times √2)."""
-    return [t[i, j] if i == j else _R2 * t[i, j] for i, j in MANDEL_PAIRS]
 
 
 def mandel(t: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
-    """The Mandel 6-vector of a symmetric 3×3 UFL tensor."""
-    return ufl.as_vector(mandel_entries(t))
+    """The Mandel 6-vector of a symmetric 3×3 UFL tensor (off-diagonal entries times √2)."""
+    return ufl.as_vector([t[i, j] if i == j else _R2 * t[i, j] for i, j in _PAIRS])
+
+
+def strain_components(eps: ufl.core.expr.Expr) -> tuple[ufl.core.expr.Expr, ufl.core.expr.Expr]:
+    """(e, ε̂): e = `ufl.variable` of the six independent components of the symmetric strain `eps`
+    (ε_ij for ij in Mandel order, unscaled), and ε̂ the symmetric tensor made of them, equal to `eps`
+    entry by entry (no rounding)."""
+    e = ufl.variable(ufl.as_vector([eps[i, j] for i, j in _PAIRS]))
+    entry = {}
+    for k, (i, j) in enumerate(_PAIRS):
+        entry[i, j] = entry[j, i] = e[k]
+    return e, ufl.as_matrix([[entry[i, j] for j in range(3)] for i in range(3)])
+
+
+def mandel_tangent(sigma: ufl.core.expr.Expr, e: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
+    """The Mandel 6×6 tangent of a symmetric σ(ε̂) with respect to the strain components e
+    (`strain_components`): c_a ∂σ_ij/∂e_b / c_b, c = 1 on the diagonal pairs and √2 off it (moving e_b
+    off the diagonal moves both ε_kl and ε_lk: its derivative is twice the symmetrised one)."""
+    scale = [1.0 if i == j else _R2 for i, j in _PAIRS]
+    D = ufl.diff(ufl.as_vector([sigma[i, j] for i, j in _PAIRS]), e)
+    return ufl.as_matrix([[scale[a] / scale[b] * D[a, b] for b in range(6)] for a in range(6)])
 
 
 class CellStress:
-    """σ and C = ∂m(σ)/∂m(ε) of a law, per cell, in DG0 fields (module docstring).
+    """σ and C = ∂σ/∂ε of a law, per cell, in DG0 fields (module docstring).
 
-    stress:  the law's σ of a strain (`StressLaw`), into `stress`;
-    tangent: its tangent (`TangentLaw`), into `tangent`;
-    loading: the tangent along continued loading (the law's ties differentiated along loading,
-             `Material.loading_stress`), into `loading_tangent`; None: no such field.
+    stress:  the law's σ of a strain (`StressLaw`), differentiated into `tangent`;
+    loading: the same law differentiated along continued loading (`Material.loading_stress`), into
+             `loading_tangent`; None: no such field.
     Every update evaluates its Expression at the current u (through `eps`) on all local cells, ghosts
     included, so a ghost cell's field is its owner's; updates are local (no communication)."""
 
-    def __init__(self, domain: mesh.Mesh, eps: ufl.core.expr.Expr, stress: StressLaw, tangent: TangentLaw,
-                 loading: TangentLaw | None = None):
+    def __init__(self, domain: mesh.Mesh, eps: ufl.core.expr.Expr, stress: StressLaw,
+                 loading: StressLaw | None = None):
+        e, strain = strain_components(eps)
         vectors, matrices = compat.dg0_space(domain, (6,)), compat.dg0_space(domain, (6, 6))
+        sigma = stress(strain)
         self.stress = fem.Function(vectors, name="cell_stress")
-        self._stress = compat.expression(mandel(stress(eps)), vectors)
+        self._stress = compat.expression(mandel(sigma), vectors)
         self.tangent = fem.Function(matrices, name="cell_tangent")
-        self._tangent = compat.expression(tangent(eps), matrices)
+        self._tangent = compat.expression(mandel_tangent(sigma, e), matrices)
         self.loading_tangent: fem.Function | None = None
         self._loading: fem.Expression | None = None        # compiled on first use: path following only
         if loading is not None:
             self.loading_tangent = fem.Function(matrices, name="cell_loading_tangent")
-            self._loading_ufl = loading(eps)
+            self._loading_ufl = mandel_tangent(loading(strain), e)
 
     def update_stress(self) -> None:
         """σ at the current u into `stress`."""

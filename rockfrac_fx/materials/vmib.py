@@ -29,7 +29,7 @@ from scipy import special
 
 from rockfrac_fx import compat
 from rockfrac_fx.materials.base import Material
-from rockfrac_fx.materials.cell_stress import MANDEL_PAIRS, CellStress, mandel_entries
+from rockfrac_fx.materials.cell_stress import CellStress
 from rockfrac_fx.materials.crack_band import BETA_MIN, CrackBand
 from rockfrac_fx.sphere import SphereRule
 from rockfrac_fx.state import State
@@ -106,19 +106,17 @@ def power(x, n):
     return result
 
 
-def bond_parts(eps_n, gamma_sq, eps_t, eps_c, n):
-    """(A, B) = ((|ε_n|/ε_b)ⁿ, (|γ|²/ε_b²)ⁿ) of one bond (UFL) from ε_n and |γ|² (`ufl.dot(γ, γ)`:
-    never negative): its exponent is q = A + B. A bond's integrity depends on the strain through these
-    two scalars only (`tangent` differentiates it with respect to them)."""
+def bond_parts(eps_n, gamma, eps_t, eps_c, n):
+    """(A, B) = ((|ε_n|/ε_b)ⁿ, (|γ|²/ε_b²)ⁿ) of one bond (UFL): its exponent is q = A + B."""
     eps_b = ufl.conditional(ufl.ge(eps_n, 0.0), eps_t, eps_c)
     normal = power(abs(eps_n) / eps_b, n)
-    shear = power(gamma_sq / eps_b**2, n)
+    shear = power(ufl.dot(gamma, gamma) / eps_b**2, n)   # |γ|² as a dot product: never negative
     return normal, shear
 
 
 def bond_exponent(eps_n, gamma, eps_t, eps_c, n):
     """q = κ^n of one bond (UFL): the exponent of f = exp(−c q)."""
-    normal, shear = bond_parts(eps_n, ufl.dot(gamma, gamma), eps_t, eps_c, n)
+    normal, shear = bond_parts(eps_n, gamma, eps_t, eps_c, n)
     return normal + shear
 
 
@@ -172,13 +170,13 @@ def band_integrity(normal, shear, c, n, stretch, onset=BAND_ONSET):
     return ufl.conditional(ufl.gt(normal + 2 * shear, q_m), stretched, ufl.exp(-c * (normal + shear)))
 
 
-def _integrity(eps_n, gamma_sq, eps_t, eps_c, c, n, history=None, loading_ties=False, stretch=None,
+def _integrity(eps_n, gamma, eps_t, eps_c, c, n, history=None, loading_ties=False, stretch=None,
                onset=BAND_ONSET):
-    """f of one bond with its history (UFL; docs/design.md §3), from ε_n and |γ|². The paper's law:
-    f = exp(−c max(q, q_max)) with the history κ_max = q_max^(1/n). With a crack band the history is the
-    bond's damage d_max = 1 − f_min, and f = 1 − max(1 − f̃, d_max). Ties go to the history (the secant
-    at a committed state) or, with loading_ties, to continued loading."""
-    normal, shear = bond_parts(eps_n, gamma_sq, eps_t, eps_c, n)
+    """f of one bond with its history (UFL; docs/design.md §3). The paper's law: f = exp(−c max(q, q_max))
+    with the history κ_max = q_max^(1/n). With a crack band the history is the bond's damage
+    d_max = 1 − f_min, and f = 1 − max(1 − f̃, d_max). Ties go to the history (the secant at a committed
+    state) or, with loading_ties, to continued loading."""
+    normal, shear = bond_parts(eps_n, gamma, eps_t, eps_c, n)
 
     def worst(value, kept):
         if kept is None:
@@ -202,8 +200,8 @@ def history_measures(eps, rule: SphereRule, eps_t, eps_c, c, n, stretch=None,
         if stretch is None:
             values.append(bond_exponent(eps_n, gamma, eps_t, eps_c, n) ** (1.0 / n))
         else:
-            parts = bond_parts(eps_n, ufl.dot(gamma, gamma), eps_t, eps_c, n)
-            values.append(1 - band_integrity(*parts, c, n, stretch, onset))
+            values.append(1 - band_integrity(*bond_parts(eps_n, gamma, eps_t, eps_c, n), c, n, stretch,
+                                             onset))
     return ufl.as_vector(values)
 
 
@@ -212,8 +210,7 @@ def ray_peak_ratios(eps, rule: SphereRule, eps_t, eps_c, c, n) -> ufl.core.expr.
     strain has peaked (≥ m past the crack band's onset, `band_integrity`)."""
     values = []
     for xi in rule.directions:
-        eps_n, gamma = bond_kinematics(eps, xi)
-        normal, shear = bond_parts(eps_n, ufl.dot(gamma, gamma), eps_t, eps_c, n)
+        normal, shear = bond_parts(*bond_kinematics(eps, xi), eps_t, eps_c, n)
         values.append((normal + 2 * shear) / peak_exponent(c, n))
     return ufl.as_vector(values)
 
@@ -247,70 +244,9 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
             sigma = sigma + float(w) * bond
             continue
         kept = None if history is None else history[i]
-        f = _integrity(eps_n, ufl.dot(gamma, gamma), eps_t, eps_c, c, n, kept, loading_ties, stretch, onset)
+        f = _integrity(eps_n, gamma, eps_t, eps_c, c, n, kept, loading_ties, stretch, onset)
         sigma = sigma + float(w) * (f_min + (1 - f_min) * f) * bond
     return sigma
-
-
-def _weighted_sum(coefficients: np.ndarray, values: list) -> ufl.core.expr.Expr:
-    """Σ_i coefficients[i] values[i] (UFL), the zero coefficients left out."""
-    terms = [float(a) * v for a, v in zip(coefficients, values, strict=True) if a != 0.0]
-    return sum(terms[1:], terms[0]) if terms else ufl.as_ufl(0.0)
-
-
-def tangent(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None,
-            loading_ties: bool = False, stretch=None, onset=BAND_ONSET) -> ufl.core.expr.Expr:
-    """The consistent tangent C = ∂m(σ)/∂m(ε) of `stress` (same arguments) in Mandel notation (m: the
-    6-vector [ε₁₁, ε₂₂, ε₃₃, √2 ε₂₃, √2 ε₁₃, √2 ε₁₂]), as a UFL 6×6 matrix, organised by bonds so
-    that the sphere sum costs few operations per direction (docs/design.md §3, "The fast VMIB
-    assembly"). With P = ξ⊗ξ, p = m(P), S = sym(ξ⊗γ) and g = f_min + (1 − f_min) f the bond's
-    integrity, which depends on ε only through ε_n and |γ|², the bond stress is
-    σ_b = g (k ε_n P + r S), and ∂ε_n/∂m(ε) = p, ∂|γ|²/∂m(ε) = 2 m(S), ∂m(S)/∂m(ε) = Q_ξ − p pᵀ with
-    Q_ξ m(ε) = m(sym(ξ⊗εξ)). So
-
-        C = Σ_i w_i [ g_i ((k − r) p_i p_iᵀ + r Q_ξi) + m(σ_b,i / g_i) (∂g/∂ε_n p_i + 2 ∂g/∂|γ|² m(S_i))ᵀ ]
-          = (k − r) Σ_i w_i g_i p_i p_iᵀ + r Q(M₂) + Σ_i w_i a_i b_iᵀ,
-
-    M₂ = Σ_i w_i g_i ξ_i⊗ξ_i and Q(M₂) m(ε) = m(sym(M₂ ε)) (Σ_i w_i g_i sym(ξ_i⊗εξ_i) = sym(M₂ε)): per
-    direction the 21 entries of a symmetric moment, 6 of M₂ and the 36 of one outer product, where
-    `ufl.diff` of σ with respect to the strain expands every entry. ∂g/∂ε_n and ∂g/∂|γ|² are `ufl.diff`
-    of the bond's own law (history, crack band and the tie rule included, so its branches are the
-    stress's). Equal to the derivative of `stress` to round-off (tests/test_vmib_fast.py)."""
-    k, r = bond_stiffness(E, nu)
-    moment = {}                                        # (a, b), a ≤ b -> Σ_i w_i g_i p_ia p_ib
-    second = [[None] * 3 for _ in range(3)]             # M₂
-    directions = np.asarray(rule.directions, dtype=float)
-    weights = np.asarray(rule.weights, dtype=float)
-    p = np.array([mandel_entries(np.outer(x, x)) for x in directions])          # (m, 6)
-    integrities, rank = [], 0
-    for i, xi in enumerate(directions):
-        x = ufl.as_vector([float(v) for v in xi])
-        eps_n, gamma = bond_kinematics(eps, xi)
-        normal_strain, shear_sq = ufl.variable(eps_n), ufl.variable(ufl.dot(gamma, gamma))
-        kept = None if history is None else history[i]
-        g = f_min + (1 - f_min) * _integrity(normal_strain, shear_sq, eps_t, eps_c, c, n, kept, loading_ties,
-                                             stretch, onset)
-        integrities.append(g)
-        s = ufl.as_vector(mandel_entries(ufl.sym(ufl.outer(x, gamma))))
-        pi = ufl.as_vector([float(v) for v in p[i]])
-        a = k * eps_n * pi + r * s
-        b = ufl.diff(g, normal_strain) * pi + 2 * ufl.diff(g, shear_sq) * s
-        rank = rank + float(weights[i]) * ufl.outer(a, b)
-    for alpha in range(6):
-        for beta in range(alpha, 6):
-            moment[alpha, beta] = _weighted_sum(weights * p[:, alpha] * p[:, beta], integrities)
-    for row in range(3):
-        for col in range(row, 3):
-            coefficients = weights * directions[:, row] * directions[:, col]
-            second[row][col] = second[col][row] = _weighted_sum(coefficients, integrities)
-    M2 = ufl.as_matrix(second)
-    columns = []                                       # columns[β] = m(sym(M₂ E_β)), E_β: m(E_β) = e_β
-    for row, col in MANDEL_PAIRS:
-        unit = np.zeros((3, 3))
-        unit[row, col] = unit[col, row] = 1.0 if row == col else 1.0 / math.sqrt(2.0)
-        columns.append(mandel_entries(ufl.sym(ufl.dot(M2, ufl.as_matrix(unit.tolist())))))
-    return ufl.as_matrix([[(k - r) * moment[min(alpha, beta), max(alpha, beta)] + r * columns[beta][alpha]
-                           + rank[alpha, beta] for beta in range(6)] for alpha in range(6)])
 
 
 def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, stretch=None,
@@ -326,8 +262,7 @@ def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, his
     for i, (xi, w) in enumerate(zip(rule.directions, rule.weights, strict=True)):
         eps_n, gamma = bond_kinematics(eps, xi)
         old = ufl.exp(-c * power(history[i], n)) if stretch is None else 1 - history[i]
-        new = _integrity(eps_n, ufl.dot(gamma, gamma), eps_t, eps_c, c, n, history[i], stretch=stretch,
-                         onset=onset)
+        new = _integrity(eps_n, gamma, eps_t, eps_c, c, n, history[i], stretch=stretch, onset=onset)
         psi = 0.5 * (k * eps_n**2 + r * ufl.dot(gamma, gamma))
         total = total + float(w) * psi * (1 - f_min) * (old - new)
     return total
@@ -457,17 +392,9 @@ class VMIB:
         def loading(strain):
             return law(strain, loading_ties=True)
 
-        def law_tangent(strain, **options):
-            return tangent(strain, self.rule, **k, history=history, stretch=stretch, onset=self.band_onset,
-                           **options)
-
-        def loading_tangent(strain):
-            return law_tangent(strain, loading_ties=True)
-
         cell_stress = None
         if self.assembly == "expression":
-            cell_stress = CellStress(domain, eps, law, law_tangent,
-                                     loading_tangent if self.irreversible else None)
+            cell_stress = CellStress(domain, eps, law, loading if self.irreversible else None)
         if not self.irreversible:
             return Material(law(eps), secant=secant, parameters=self.summary(), cell_stress=cell_stress)
         self.history = BondHistory(self, domain, eps)
