@@ -31,6 +31,8 @@ import numpy as np
 from dolfinx import fem, la
 from petsc4py import PETSc
 
+from rockfrac_fx import compat
+
 
 class FormMatrix:
     """`mat`, a PETSc AIJ matrix with the sparsity of the square bilinear form `a`, and `assemble`,
@@ -72,14 +74,12 @@ class FormMatrix:
         self._indices = global_col.astype(PETSc.IntType)
         self._values = np.empty(size, dtype=PETSc.ScalarType)
 
-        constrained = np.zeros(owned * bs, dtype=bool)
         marks = la.vector(cols, bs)                    # 1 on every constrained column, ghosts included
         marks.array[:] = 0.0
-        dofs = np.unique(np.concatenate([bc.dof_indices()[0] for bc in bcs])) if bcs else np.zeros(0, int)
-        marks.array[dofs] = 1.0
+        marks.array[compat.dirichlet_dofs(bcs)] = 1.0
         marks.scatter_reverse(la.InsertMode.add)       # any rank's mark reaches the owner ...
         marks.scatter_forward()                        # ... and back to every ghost
-        constrained[:] = marks.array[: owned * bs] > 0.0
+        constrained = marks.array[: owned * bs] > 0.0
         hit = constrained[scalar_row] | (marks.array[local_col] > 0.0)
         self._zeroed = np.flatnonzero(hit)
         self._unit = np.flatnonzero(constrained[scalar_row] & (local_col == scalar_row))
