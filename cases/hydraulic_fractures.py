@@ -17,7 +17,11 @@ its tips soften through: the stepper finds no equilibrium beyond the peak pressu
 there (exit 3, the last converged state kept). `--control volume` injects a fluid volume per step
 instead (`--volume-step`; all fractures share one pressure, an unknown: `rockfrac_fx.injection`): the
 pressure rises to the breakdown, drops as the cracks grow, and the fractures propagate at a lower
-pressure, in saw teeth (docs/hydraulic_controls.md, docs/case_hydraulic_fractures.md). A near-zero
+pressure, in saw teeth (docs/hydraulic_controls.md, docs/case_hydraulic_fractures.md).
+`--control dissipation` steps the pressure as pressure control does until a step dissipates, then
+prescribes the energy each step dissipates, the pressure an unknown (`rockfrac_fx.path`, the work pair
+(p, V)): it follows the breakdown where both the pressure and the injected volume fall (`--end-force`
+ends it once the pressure has fallen below that fraction of its peak). A near-zero
 stiffness mode of the cut cells (compliance dV/dp above 1e3 × the elastic one) is flagged
 (summary.json `mechanism`, the `compliance_growth` column, a warning): the states beyond it are not
 physical.
@@ -27,6 +31,7 @@ neighbours); with volume control also the pressure and the compliance growth.
 
     make hydraulic-fractures   # bin/fx mpirun -n 2 python3 cases/hydraulic_fractures.py
     make hydraulic-fractures ARGS="--control volume --volume-step 2e-7"
+    make hydraulic-fractures ARGS="--control dissipation"
 """
 
 import argparse
@@ -40,8 +45,10 @@ from mpi4py import MPI
 from meshes.box import box_mesh, grid_spacing, mid_layer
 from rockfrac_fx import compat
 from rockfrac_fx.case import (
+    END_FORCE,
     Curve,
     add_contact_arguments,
+    add_end_force_argument,
     add_vmib_arguments,
     case_parser,
     contact,
@@ -68,14 +75,15 @@ from rockfrac_fx.validate import (
 
 LX, LY, LZ = 1.0, 1.5, 1.0
 NAMES = ("lower", "middle", "upper")
-CONTROLS = ("pressure", "volume")
+CONTROLS = ("pressure", "volume", "dissipation")
 PRESSURE_STEP, VOLUME_STEP = 75e3, 2e-7      # the defaults of --pressure-step and --volume-step
 
 
 def parser() -> argparse.ArgumentParser:
     p = case_parser(__doc__, out="results/hydraulic_fractures", steps=142, nodes=(30, 44, 30))
     checked(p, "--pressure-step", type=float, default=None, check=lambda v: check_stress("pressure-step", v),
-            help=f"with --control pressure: fluid pressure added per step [Pa], in {interval(*STRESS_RANGE)} "
+            help=f"with --control pressure or dissipation: fluid pressure added per step [Pa], in "
+                 f"{interval(*STRESS_RANGE)} "
                  f"and steps × pressure-step at most {STRESS_RANGE[1]:g}: {STRESS_WHY}; unset: "
                  f"{PRESSURE_STEP:g}, the paper's")
     checked(p, "--radius", type=float, default=0.15,
@@ -87,9 +95,12 @@ def parser() -> argparse.ArgumentParser:
             help="distance between neighbouring fractures along the well [m], in (0, 0.7], at least two "
                  "cell layers, the outer fractures at least a cell layer inside the y faces")
     checked(p, "--control", default="pressure", check=lambda v: check_choice("control", v, CONTROLS),
-            help="what the steps prescribe: pressure (the fluid pressure, as the paper) or volume (the "
+            help="what the steps prescribe: pressure (the fluid pressure, as the paper), volume (the "
                  "injected fluid volume; the pressure is then an unknown, so the run follows its drop at "
-                 "breakdown)")
+                 "breakdown) or dissipation (the pressure until the rock dissipates, then the energy "
+                 "each step dissipates, the pressure an unknown: the run follows the breakdown where "
+                 "pressure and volume both fall)")
+    add_end_force_argument(p, None, "the pressure", "the final pressure (or --max-steps)")
     checked(p, "--volume-step", type=float, default=None,
             check=lambda v: check_finite_range("volume-step", v, low=0.0, high=1.0, low_open=True),
             help="with --control volume: fluid volume injected per step into all fractures together [m³], "
@@ -111,8 +122,8 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
                            grow=True)
     rollers = [Fixed(Face(f"{axis}{end}"), (i,)) for i, axis in enumerate("xyz") for end in ("min", "max")]
     return Scene(domain, vmib_law(args), fixed=rollers, driven=[], solver_options=solver_options(args),
-                 epm=epm,
-                 name="hydraulic_fractures", injected_volume=total if by_volume else None)
+                 epm=epm, name="hydraulic_fractures", injected_volume=total if by_volume else None,
+                 pressure_path=args.control == "dissipation")
 
 
 def main(argv: list[str]) -> int:
@@ -127,7 +138,7 @@ def main(argv: list[str]) -> int:
         observables[f"volume_{name}"] = lambda f=volume: compat.assemble_scalar(f, domain.comm)
         observables[f"area_{name}"] = lambda r=region: region_area(epm, r)
         observables[f"damaged_{name}"] = lambda r=region: damaged_cells(scene, within=r)
-    if args.control == "volume":
+    if args.control != "pressure":
         curve = Curve(x="volume_total", y="pressure", xlabel="injected fluid volume [cm³]",
                       ylabel="fluid pressure [MPa]", x_scale=1e6, y_scale=1e-6)
     else:
@@ -136,7 +147,8 @@ def main(argv: list[str]) -> int:
     control = scene.volume_control
     if control is not None:
         observables["compliance_growth"] = lambda: control.compliance_growth
-    code = run_case(scene, args, title="three hydraulic fractures", load_name=args.control, curve=curve,
+    code = run_case(scene, args, title="three hydraulic fractures",
+                    load_name="volume" if args.control == "volume" else "pressure", curve=curve,
                     observables=observables, parameters={"fracture_planes_y": planes},
                     extra_summary=lambda marks: {"mechanism": control.mechanism} if control else {})
     if control is not None and control.mechanism is not None:
@@ -148,16 +160,23 @@ def main(argv: list[str]) -> int:
 
 
 def check_control(args: argparse.Namespace) -> None:
-    """A step option of the other control would be silently ignored: refuse it. Then the unset step
-    options take their defaults (both, as before: summary.json and restarts compare them)."""
-    unused = {"pressure": ("volume-step", args.volume_step), "volume": ("pressure-step", args.pressure_step)}
-    option, value = unused[args.control]
-    if value is not None:
-        raise ParameterError(f"{option} = {value!r}: --control {args.control} does not use it (it is for "
-                             f"--control {'volume' if args.control == 'pressure' else 'pressure'})")
+    """A step option of another control would be silently ignored: refuse it. Then the unset step
+    options take their defaults (both, as before: summary.json and restarts compare them), and under
+    dissipation control the unset --end-force its default."""
+    unused = {"pressure": [("volume-step", args.volume_step, "volume"),
+                           ("end-force", args.end_force, "dissipation")],
+              "volume": [("pressure-step", args.pressure_step, "pressure or dissipation"),
+                         ("end-force", args.end_force, "dissipation")],
+              "dissipation": [("volume-step", args.volume_step, "volume")]}
+    for option, value, used_by in unused[args.control]:
+        if value is not None:
+            raise ParameterError(f"{option} = {value!r}: --control {args.control} does not use it (it is "
+                                 f"for --control {used_by})")
     args.pressure_step = PRESSURE_STEP if args.pressure_step is None else args.pressure_step
     args.volume_step = VOLUME_STEP if args.volume_step is None else args.volume_step
-    if args.control == "pressure":
+    if args.control == "dissipation" and args.end_force is None:
+        args.end_force = END_FORCE      # unset elsewhere: the other controls' parameters stay as they were
+    if args.control != "volume":
         final = args.steps * args.pressure_step
         if final > STRESS_RANGE[1]:
             raise ParameterError(f"pressure-step = {args.pressure_step!r}, steps = {args.steps}: the final "

@@ -66,6 +66,10 @@ class LoadParameter(Protocol):
     def work_gradient(self, ga: PETSc.Vec, gb: PETSc.Vec) -> tuple[float, float]:
         """∂a/∂u into ga and ∂b/∂u into gb (every dof), at the current state; returns (∂a/∂μ, ∂b/∂μ)."""
 
+    def residual_work(self) -> float:
+        """The load's own term in the residual tested with u, F(u; u), at the current state (after
+        `begin`): what separates F(u; u) from twice the stored energy."""
+
 
 class Constraint(Protocol):
     """g(u, μ) = 0, the equation that fixes μ."""
@@ -144,6 +148,10 @@ class DisplacementLoad:
             local.set(0.0)
         return 0.0, 1.0
 
+    def residual_work(self) -> float:
+        """0: prescribed displacements enter through the Dirichlet values, not the residual."""
+        return 0.0
+
 
 class PressureLoad:
     """μ = p, the fluid pressure on the pressurised faces (`pressure`, the constant the residual's
@@ -191,6 +199,10 @@ class PressureLoad:
             local.set(0.0)
         self.b.copy(gb)
         return 1.0, 0.0
+
+    def residual_work(self) -> float:
+        """−p V: the residual's pressure term −p b·v at v = u."""
+        return -self.get() * self.volume()
 
 
 class VolumeConstraint:

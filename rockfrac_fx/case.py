@@ -64,7 +64,10 @@ def case_parser(doc: str, out: str, steps: int, rule: str | None = "bazant-oh-21
     return p
 
 
-def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation", end_force: float = 0.01,
+END_FORCE = 0.01     # the default of --end-force
+
+
+def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation", end_force: float = END_FORCE,
                        events: bool = False) -> None:
     """`--control` and `--end-force` of a displacement-driven case (read by cli.stepper_options); with
     `events` (a damage case) also `--event-group` (read by `damage_law`)."""
@@ -75,16 +78,24 @@ def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation",
                  "prescribed energy and the imposed displacement is an unknown: the snap-back branch "
                  "is traced; for the damage law, event control: each step scales the load to the next "
                  "cell's onset)")
-    checked(p, "--end-force", type=float, default=end_force,
-            check=lambda v: check_finite_range("end-force", v, low=0.0, high=1.0, high_open=True),
-            help="end the run (exit 0, summary.json end = separated) once the reaction has fallen below "
-                 "this fraction of its peak, in [0, 1); 0: run to the full imposed displacement")
+    add_end_force_argument(p, end_force, "the reaction", "the full imposed displacement")
     if events:
         checked(p, "--event-group", type=float, default=Damage.EVENT_GROUP,
                 check=lambda v: check_finite_range("event-group", v, low=0.0, high=1.0),
                 help="event control: the cells whose onsets lie within this relative load of the next "
                      "one start with it, in [0, 1]; larger: fewer steps, onsets less exact "
                      "(docs/design.md §8)")
+
+
+def add_end_force_argument(p: argparse.ArgumentParser, default: float | None, load: str, full: str) -> None:
+    """`--end-force` (read by cli.stepper_options): where dissipation control ends a run whose `load`
+    falls; `full`: where it ends otherwise."""
+    checked(p, "--end-force", type=float, default=default,
+            check=lambda v: check_finite_range("end-force", v, low=0.0, high=1.0, high_open=True),
+            help=f"end the run (exit 0, summary.json end = separated) once {load} has fallen below this "
+                 f"fraction of its peak, in [0, 1); 0: run to {full}"
+                 + (f"; unset: {END_FORCE}" if default is None else ""))
+
 
 
 def add_contact_arguments(p: argparse.ArgumentParser, residual_bulk: float = ContactParameters.residual_bulk

@@ -5,12 +5,13 @@ consistent tangent (and a secant operator where the law has one; where the law e
 per cell, `Material.cell_stress`, the Newton solver's residual and tangent read those fields, and
 the UFL residual serves the reactions and the path following's work terms), the Dirichlet conditions
 following the load fraction, the step hooks (history, cutting) and the solvers the load stepper drives: Newton
-at a prescribed load fraction, and, where displacements are driven, dissipation control
-(`rockfrac_fx.path`) or, where the cracks are pressurised and a fluid volume is injected, volume
-control (`rockfrac_fx.injection`). b is 1, or the residual bulk factor in cut cells. It holds only
-what the scene asks for: no contact terms unless the element partition method is active, no history
-for reversible laws. It implements the stepper's `Problem` (rockfrac_fx.stepping) and lists its
-stateful parts (`stateful`, rockfrac_fx.state): what a step rollback and a checkpoint carry.
+at a prescribed load fraction, and, where displacements are driven or asked for a pressure,
+dissipation control (`rockfrac_fx.path`) or, where the cracks are pressurised and a fluid volume is
+injected, volume control (`rockfrac_fx.injection`). b is 1, or the residual bulk factor in cut
+cells. It holds only what the scene asks for: no contact terms unless the element partition method is
+active, no history for reversible laws. It implements the stepper's `Problem` (rockfrac_fx.stepping)
+and lists its stateful parts (`stateful`, rockfrac_fx.state): what a step rollback and a checkpoint
+carry.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import ufl
 from dolfinx import fem, mesh
 
 from rockfrac_fx import compat
+from rockfrac_fx.bordered import DisplacementLoad, PressureLoad
 from rockfrac_fx.epm.method import ElementPartition, Growth
 from rockfrac_fx.injection import VolumeControl
 from rockfrac_fx.loading import BoundaryConditions, Displacement, Fixed
@@ -49,11 +51,14 @@ class Scene:
         name: str = "scene",
         epm: ElementPartition | None = None,
         injected_volume: float | None = None,
+        pressure_path: bool = False,
     ):
         """injected_volume: volume control [m³ of fluid at the full load] of the pressurised cracks of
         `epm`, whose pressure is then an unknown (`rockfrac_fx.injection`; the epm's total pressure
         is not used); None: the load fraction scales the prescribed displacements and the fluid
-        pressure."""
+        pressure. pressure_path: dissipation control of the fluid pressure (`path`, with the work pair
+        (p, V); a scene with a pressure and no driven displacement; the stepper decides when it is
+        used). A scene with driven displacements always has its path (the work pair (R, λ))."""
         self.domain = domain
         self.name = name
         self.fraction = 0.0
@@ -103,9 +108,17 @@ class Scene:
             hooks.append(self.volume_control)
         # the load solver's unknowns are u alone (volume control adds the pressure, not extrapolated)
         self.predictable = self.volume_control is None
+        if pressure_path and (driven or injected_volume is not None or self.epm is None
+                              or self.epm.pressure is None):
+            raise ParameterError("pressure_path: dissipation control of the pressure needs pressurised "
+                                 "cracks, no driven displacement and no volume control")
         self.path: PathControl | None = None
-        self.events: Events | None = self.material.events if driven else None
-        if driven:
+        if driven or pressure_path:
+            if pressure_path:
+                volume = self.epm.opening_volume_form(self.u, self.dx)
+                load, unit = PressureLoad(self.newton, self.epm.pressure, volume), self.epm.total_pressure
+            else:
+                load, unit = DisplacementLoad(self.newton, self.boundary, F, self.v), 1.0
             law_dissipation = tangent = None
             if self.material.dissipation is not None:
                 law_dissipation = compat.form(bulk * self.material.dissipation * self.dx)
@@ -115,7 +128,8 @@ class Scene:
             elif self.material.loading_stress is not None:
                 loading = ufl.inner(bulk * self.material.loading_stress, strain(self.v)) * self.dx
                 tangent = TangentForm(ufl.derivative(sum(extras, loading), self.u, du))
-            self.path = DissipationControl(self.newton, self.boundary, F, self.v, law_dissipation, tangent)
+            self.path = DissipationControl(self.newton, load, F, self.v, law_dissipation, tangent, unit)
+        self.events: Events | None = self.material.events if self.path is not None else None
         self.hooks = CombinedHooks(hooks)
         self.stateful: list[Stateful] = [self, self.newton]
         self.stateful += [part for part in (self.material.state, cells, self.volume_control)
@@ -150,7 +164,7 @@ class Scene:
     def load_fraction(self) -> float:
         """The load fraction of the current state (under dissipation control an unknown of the solve)."""
         if self.path is not None:
-            self.fraction = self.boundary.fraction
+            self.fraction = self.path.fraction()
         return self.fraction
 
     def work(self) -> tuple[float, float] | None:

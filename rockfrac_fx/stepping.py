@@ -107,6 +107,9 @@ class PathControl(Protocol):
     #                       updated between solves (the staggered damage law), so a solve at fixed
     #                       history dissipates nothing and a step advances under load control
 
+    def fraction(self) -> float:
+        """The load fraction λ at the current state (an unknown of the path's solves)."""
+
     def work(self) -> tuple[float, float]:
         """The work-conjugate pair (a, b) [force-like, displacement-like] at the current state."""
 
@@ -142,7 +145,7 @@ class Problem(Protocol):
     u: fem.Function                     # the displacement
     solver: Solver                      # Newton at a prescribed load fraction
     hooks: StepHooks
-    path: PathControl | None            # dissipation control, where displacements are driven
+    path: PathControl | None            # dissipation control (driven displacements or a pressure)
     events: Events | None               # event control of a staggered law (None: the law has none)
     stateful: list[Stateful]            # what a step rollback restores
     predictable: bool                   # the load solver's unknowns are u alone: a load step may start
@@ -477,7 +480,10 @@ class LoadStepper:
         Under dissipation control a change (a cut, a damage jump) releases at once the energy the
         changed cells stored; the re-solve prescribes that release as the dissipation from the state
         before the change, so the load stays where the changed solid can carry it (re-solving at a
-        fixed load diverges past a snap-back; prescribing nothing would unload it). A staggered law
+        fixed load diverges past a snap-back; prescribing nothing would unload it). The change is no
+        motion: where it moves the displacement-like member b of the work pair at fixed u (a cut that
+        joins a pressurised crack adds its opening to V), the load does no work across that jump, and
+        the dissipation is measured from (a₀, b after the change) (docs/design.md §8). A staggered law
         (`PathControl.implicit` False) changes its history only between solves: its re-solves keep the
         load (the release at fixed displacement underestimates what an event at that load releases,
         and prescribing it would lower the load at every event) and fall back to the prescribed release
@@ -501,6 +507,11 @@ class LoadStepper:
                 return out
             out.passes += 1
             out.changes += n
+            lam = p.load_fraction()
+            # the committed pair with b after the change, and the work the secant formula would count
+            # across b's jump at fixed u (none is done): 0 where b is the load fraction
+            shifted = None if pair is None else (pair[0], p.work()[1])
+            jump = 0.0 if pair is None else 0.5 * pair[0] * (shifted[1] - pair[1])
             solved = None
             if staggered or not by_dissipation:
                 before = p.u.x.array.copy()
@@ -511,9 +522,8 @@ class LoadStepper:
             if by_dissipation and (solved is None or not solved.ok):
                 if solved is not None:              # back to the state before the fixed-load re-solve
                     p.u.x.array[:] = before
-                    p.set_load(pair[1])
-                lam = p.load_fraction()
-                p.path.begin(max(stored - p.path.energy(), 0.0), pair)
+                    p.set_load(lam)
+                p.path.begin(max(stored - p.path.energy() + jump, 0.0), shifted)
                 retry = self._solve(p.path.solver)
                 solved = retry if solved is None else solved.then(retry)
                 if solved.ok and not p.load_fraction() > COLLAPSED * lam:
@@ -530,7 +540,7 @@ class LoadStepper:
                 return out
             if pair is not None:
                 new = p.work()
-                out.dissipation += dissipated(pair, new)
+                out.dissipation += dissipated(shifted, new) - jump
                 pair = new
 
     def _recover(self, target: float, saved) -> tuple[_Outcome, float] | None:

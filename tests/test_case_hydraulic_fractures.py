@@ -175,6 +175,9 @@ def test_volume_control_restarts_with_its_pressure(history, injected, module_tmp
                                                    ("--pressure-step", "-1", "pressure-step"),
                                                    ("--control", "rate", "control"),
                                                    ("--volume-step", "0", "volume-step"),
+                                                   # the end of a run whose pressure falls: dissipation
+                                                   ("--end-force", "0.5",
+                                                    "end-force = 0.5: --control pressure does not use"),
                                                    # ARGS control the pressure: a volume step is unused
                                                    ("--volume-step", "1e-7",
                                                     "volume-step = 1e-07: --control pressure does not use"),
@@ -238,3 +241,111 @@ def test_volume_control_restarts_on_another_rank_count(history, injected, module
         np.testing.assert_array_equal(again[column], after[column], err_msg=column)
     for column in ("pressure", "volume_lower", "volume_middle"):
         np.testing.assert_allclose(again[column], after[column], rtol=1e-12, err_msg=column)
+
+
+@pytest.fixture(scope="module")
+def dissipated(module_tmp):
+    """The scene of `history` under dissipation control: pressure steps of 1 MPa to 12 MPa until a step
+    dissipates 1 % of its work, then steps of prescribed dissipation with the pressure an unknown, for
+    24 steps in all: through the breakdown (first cuts near 7.8 MPa on this mesh)."""
+    out = Path(module_tmp) / "hydraulic_fractures_dissipation"
+    assert main([*dissipation_args(), "--checkpoint-every", "10", "--out", str(out)]) == 0
+    MPI.COMM_WORLD.barrier()
+    return np.genfromtxt(out / "history.csv", delimiter=",", names=True, dtype=None, encoding=None)
+
+
+def dissipation_args() -> list[str]:
+    return [*ARGS[:-4], "--control", "dissipation", "--steps", "12", "--pressure-step", "1e6",
+            "--max-steps", "24"]
+
+
+def test_dissipation_control_follows_the_breakdown(history, dissipated):
+    """Until it switches, the run is pressure control: its load steps are the pressure-controlled run's
+    (1e-12: the same solves). Past the peak pressure it follows the branch pressure control cannot:
+    a later state has less pressure (under 0.9 × the peak, far beyond the solver tolerance) and more
+    opening volume than the peak's, the fracture having grown."""
+    load = dissipated["control"] == "load"
+    first = int(np.argmin(load))
+    assert first > 0 and not load[first]
+    np.testing.assert_allclose(dissipated["pressure"][:first], 1e6 * np.arange(1, first + 1), rtol=1e-12)
+    n = min(first, len(history))
+    np.testing.assert_allclose(dissipated["volume_middle"][:n], history["volume_middle"][:n], rtol=1e-12)
+    peak = int(np.argmax(dissipated["pressure"]))
+    later = np.arange(len(dissipated)) > peak
+    below = later & (dissipated["pressure"] < 0.9 * dissipated["pressure"][peak])
+    assert np.any(below & (dissipated["volume_total"] > dissipated["volume_total"][peak]))
+    assert dissipated["cut_cells"][-1] > dissipated["cut_cells"][peak]
+
+
+def test_the_pressure_path_dissipates_by_its_work_pair(dissipated):
+    """The work pair of the pressure path is (p, V), V the pressurised opening volume: every step that
+    cut nothing dissipated ½(p₀V − V₀p) of the recorded pressures and opening volumes (history's
+    volume_total, integrated by its own form; to 1e-10 of the stored energy ½pV, the round-off of the
+    difference of two products), and that is positive from the switch on (the second law; an elastic
+    step dissipates nothing, up to the same round-off)."""
+    p, V = dissipated["pressure"], dissipated["volume_total"]
+    expected = 0.5 * (p[:-1] * V[1:] - V[:-1] * p[1:])
+    clean = dissipated["changes"][1:] == 0
+    scale = 1e-10 * p[1:] * V[1:]
+    np.testing.assert_array_less(np.abs(dissipated["dissipation_step"][1:] - expected)[clean], scale[clean])
+    by_dissipation = dissipated["control"] == "dissipation"
+    assert np.all(dissipated["dissipation_step"][by_dissipation] > 0)
+
+
+def test_the_pressure_path_restarts_on_its_path(dissipated, module_tmp):
+    """A restart from the last checkpoint (step 20) redoes the steps after it as the uninterrupted run
+    did: the same controls, Newton iterations and cuts, the same pressures (1e-12, as the
+    volume-controlled restart: the checkpoint holds the stepper's mode and Δτ, the pressure and the
+    path predictor)."""
+    first = Path(module_tmp) / "hydraulic_fractures_dissipation"
+    out = Path(module_tmp) / "hydraulic_fractures_dissipation_restart"
+    after = dissipated[dissipated["step"] > checkpoint.read_state(first / "checkpoint")["step"]]
+    assert len(after) >= 1
+    args = [*dissipation_args()[:-1], str(len(after))]          # --max-steps: to the run's last step
+    assert main([*args, "--restart", str(first), "--out", str(out)]) == 0
+    MPI.COMM_WORLD.barrier()
+    again = np.atleast_1d(np.genfromtxt(out / "history.csv", delimiter=",", names=True, dtype=None,
+                                        encoding=None))
+    for column in ("step", "control", "newton_iterations", "cut_cells"):
+        np.testing.assert_array_equal(again[column], after[column], err_msg=column)
+    for column in ("pressure", "volume_total", "dissipation_total"):
+        np.testing.assert_allclose(again[column], after[column], rtol=1e-12, err_msg=column)
+
+
+def test_dissipation_control_refuses_a_volume_step(shared_tmp):
+    with pytest.raises(ParameterError, match="volume-step = 1e-07: --control dissipation does not use"):
+        main([*dissipation_args(), "--volume-step", "1e-7", "--out", str(Path(shared_tmp) / "bad")])
+
+
+@pytest.mark.parallel
+def test_pressure_path_on_all_ranks_equals_one_rank(comm):
+    """The dissipation-controlled pressure path on all ranks and on COMM_SELF (in this process; Δτ not
+    adapted to the Newton iterations, which may differ by one between runs apart at round-off): the
+    same controls and cut cells step by step up to and including the first step that grows the cracks,
+    and the pressures equal to 1e-6 of the peak (LU on both; Newton's rtol 1e-9 amplified by the
+    softening rims' conditioning, as for the bar's and the demo's paths). Not beyond it: from the
+    state a cut leaves, round-off decides whether a step reloads under load control (seen: the runs
+    part two steps after the breakdown; docs/reliability.md)."""
+    from dataclasses import replace
+
+    from cases import hydraulic_fractures
+    from rockfrac_fx.cli import stepper_options
+    from rockfrac_fx.stepping import LoadStepper
+
+    def stepped(c):
+        args = hydraulic_fractures.parser().parse_args([*dissipation_args(), "--out", "unused"])
+        scene = hydraulic_fractures.build(args, c)
+        rows = []
+        options = replace(stepper_options(args, path=True), adapt=False)
+        LoadStepper(scene, options, on_step=lambda r: rows.append(
+            (r.control, scene.epm.cells.count(), float(scene.epm.pressure.value)))).run(max_steps=40)
+        return rows
+
+    parallel, serial = stepped(comm), stepped(MPI.COMM_SELF)
+    grown = [i for i, r in enumerate(serial) if r[1] > serial[0][1]]
+    assert grown and "dissipation" in {r[0] for r in serial[:grown[0]]}, "no growth under dissipation control"
+    n = grown[0] + 1
+    assert [r[:2] for r in parallel[:n]] == [r[:2] for r in serial[:n]]
+    peak = max(r[2] for r in serial)
+    np.testing.assert_allclose([r[2] for r in parallel[:n]], [r[2] for r in serial[:n]], rtol=0,
+                               atol=1e-6 * peak)

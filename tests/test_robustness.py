@@ -387,15 +387,18 @@ def test_weibull_none_is_homogeneous(comm):
 
 
 def test_hydraulic_step_defaults_when_unset():
-    """--pressure-step and --volume-step default to None so that giving the one the control does not use
-    is refused; unset, both take the values they had (75 kPa, 2e-7 m³), under either control: the
-    summary's parameters, which a restart compares, stay those of earlier runs."""
+    """--pressure-step, --volume-step and --end-force default to None so that giving one the control does
+    not use is refused; unset, both steps take the values they had (75 kPa, 2e-7 m³) under every
+    control, and --end-force stays unset but under dissipation control: the summary's parameters, which
+    a restart compares, stay those of earlier runs."""
     import argparse
 
     for control in hydraulic_fractures.CONTROLS:
-        args = argparse.Namespace(control=control, pressure_step=None, volume_step=None, steps=10)
+        args = argparse.Namespace(control=control, pressure_step=None, volume_step=None, end_force=None,
+                                  steps=10)
         hydraulic_fractures.check_control(args)
         assert (args.pressure_step, args.volume_step) == (75e3, 2e-7)
+        assert args.end_force == (0.01 if control == "dissipation" else None)
 
 
 @pytest.mark.parametrize("module", [two_inclined_cracks, elliptical_crack])
