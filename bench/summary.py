@@ -151,8 +151,8 @@ def hydraulic_paper() -> dict | None:
         return {"wall_s": run["wall_s"], "extrapolated": False, "basis": "the whole run, 2 ranks"}
     return {"wall_s": run["pre_growth_s_per_step"] * HYDRAULIC_PAPER_STEPS, "extrapolated": True,
             "basis": f"lower bound: the run's mean step before the first growth × {HYDRAULIC_PAPER_STEPS} "
-                     f"steps; the run reached step {run['steps']} in {run['wall_s']:.0f} s and stopped at "
-                     "the breakdown (volume control, 2 ranks)"}
+                     f"steps; the run reached step {run['steps']} of them in {run['wall_s']:.0f} s, past "
+                     "its first growth (volume control, 2 ranks)"}
 
 
 def main() -> None:
