@@ -97,7 +97,6 @@ def add_end_force_argument(p: argparse.ArgumentParser, default: float | None, lo
                  + (f"; unset: {END_FORCE}" if default is None else ""))
 
 
-
 def add_contact_arguments(p: argparse.ArgumentParser, residual_bulk: float = ContactParameters.residual_bulk
                           ) -> None:
     """`--friction` and `--residual-bulk`: the element partition's contact knobs (read by `contact`)."""

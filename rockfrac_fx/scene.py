@@ -135,7 +135,7 @@ class Scene:
         self.stateful += [part for part in (self.material.state, cells, self.volume_control)
                           if part is not None]
         self._reaction_forms = self.boundary.reaction_forms(F, self.v)
-        pressurised = not driven and self.epm is not None and self.epm.pressure is not None
+        pressurised = self.path is None and self.epm is not None and self.epm.pressure is not None
         self._volume_form = None
         if pressurised:
             self._volume_form = compat.form(self.epm.opening_volume_form(self.u, self.dx))
