@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mpi4py import MPI
+from stepped_runs import on_all_ranks_and_one
 
 from cases.hydraulic_fractures import main
 from rockfrac_fx import checkpoint
@@ -326,22 +327,10 @@ def test_pressure_path_on_all_ranks_equals_one_rank(comm):
     softening rims' conditioning, as for the bar's and the demo's paths). Not beyond it: from the
     state a cut leaves, round-off decides whether a step reloads under load control (seen: the runs
     part two steps after the breakdown; docs/reliability.md)."""
-    from dataclasses import replace
-
     from cases import hydraulic_fractures
-    from rockfrac_fx.cli import stepper_options
-    from rockfrac_fx.stepping import LoadStepper
 
-    def stepped(c):
-        args = hydraulic_fractures.parser().parse_args([*dissipation_args(), "--out", "unused"])
-        scene = hydraulic_fractures.build(args, c)
-        rows = []
-        options = replace(stepper_options(args, path=True), adapt=False)
-        LoadStepper(scene, options, on_step=lambda r: rows.append(
-            (r.control, scene.epm.cells.count(), float(scene.epm.pressure.value)))).run(max_steps=40)
-        return rows
-
-    parallel, serial = stepped(comm), stepped(MPI.COMM_SELF)
+    parallel, serial = on_all_ranks_and_one(comm, hydraulic_fractures, dissipation_args(), 40, lambda r, s: (
+        r.control, s.epm.cells.count(), float(s.epm.pressure.value)))
     grown = [i for i, r in enumerate(serial) if r[1] > serial[0][1]]
     assert grown and "dissipation" in {r[0] for r in serial[:grown[0]]}, "no growth under dissipation control"
     n = grown[0] + 1

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mpi4py import MPI
+from stepped_runs import on_all_ranks_and_one, stepped
 
 from cases import weak_layer_bar as bar
 from rockfrac_fx import compat
@@ -116,30 +117,6 @@ def test_displacement_control_stops_or_jumps_at_the_turning_point(module_tmp, cl
     assert np.all(np.diff(u) >= 0)                     # load control never walks back down the branch
     for step in summary["unstable_steps"]:             # the state a forced step reached: off the curve
         assert closed_form.distance(u[step - 1], force[step - 1]) > 0.05
-
-
-def on_all_ranks_and_one(comm, module, argv: list[str], steps: int, record) -> tuple[list, list]:
-    """The case `module`'s scene on `comm` and on COMM_SELF (in this process), stepped `steps` times
-    under its path options with Δτ not adapted to the Newton iterations (an iteration count can differ
-    by one between runs whose residuals differ at round-off, and then so would the steps);
-    record(stepper record, scene) per step. Returns (rows on comm, rows on COMM_SELF)."""
-    return (stepped(comm, module, argv, steps, record), stepped(MPI.COMM_SELF, module, argv, steps, record))
-
-
-def stepped(comm, module, argv: list[str], steps: int, record) -> list:
-    """The case `module`'s scene of `argv` on `comm`, stepped `steps` times under its path options
-    with Δτ not adapted to the Newton iterations; record(stepper record, scene) per step."""
-    from dataclasses import replace
-
-    from rockfrac_fx.cli import stepper_options
-    from rockfrac_fx.stepping import LoadStepper
-
-    args = module.parser().parse_args([*argv, "--out", "unused"])
-    scene = module.build(args, comm)
-    rows = []
-    options = replace(stepper_options(args, path=True), adapt=False)
-    LoadStepper(scene, options, on_step=lambda r: rows.append(record(r, scene))).run(max_steps=steps)
-    return rows
 
 
 @pytest.mark.parallel
