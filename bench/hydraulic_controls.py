@@ -1,14 +1,18 @@
-"""Pressure against volume control of the hydraulic fractures, and the breakdown's mesh dependence.
+"""Pressure, volume and dissipation control of the hydraulic fractures, and the breakdown's mesh
+dependence.
 
     bin/fx python3 bench/hydraulic_controls.py    # writes docs/hydraulic_controls.md, bench/results/*.json
     bin/fx python3 bench/hydraulic_controls.py --report bench/results/hydraulic_controls.json   # md only
 
 cases/hydraulic_fractures.py with fractures of radius 0.3 m, 0.3 m apart, on three meshes; per mesh one
-run under pressure control (the paper's; it stops at the breakdown, exit 3) and one under volume control
-(through the breakdown until the cut cells open a mechanism, which the run flags). The table gives the
-breakdown (peak) pressure, the pressure right after the first growth, where the mechanism came, the steps
-and the wall time of volume control as a ratio to pressure control on the same mesh (absolute times on
-shared 2-core machines are noisy).
+run under pressure control (the paper's; it stops at the breakdown, exit 3), one under volume control
+(through the breakdown until the cut cells open a mechanism, which the run flags) and one under
+dissipation control (pressure control until a step dissipates, then the energy each step dissipates, for
+DISSIPATION_STEPS steps in all). The table gives the initiation pressure (the highest before the first
+growth beyond the flaws), the breakdown pressure (the highest of the whole path, which can come after
+growth has started), the pressure right after the first growth, where the mechanism came, the steps and
+the wall time as a ratio to pressure control on the same mesh (absolute times on shared 2-core machines
+are noisy).
 """
 
 import argparse
@@ -22,6 +26,10 @@ MESHES = [(8, 12, 8), (10, 16, 10), (12, 18, 12)]
 SCENE = ["--radius", "0.3", "--spacing", "0.3"]
 PRESSURE = ["--control", "pressure", "--steps", "40", "--pressure-step", "2.5e5"]     # to 10 MPa
 VOLUME = ["--control", "volume", "--steps", "40", "--volume-step", "2e-6"]           # to 8e-5 m³
+DISSIPATION_STEPS = 120
+DISSIPATION = ["--control", "dissipation", "--steps", "40", "--pressure-step", "2.5e5",
+               "--max-steps", str(DISSIPATION_STEPS)]
+CONTROLS = (PRESSURE, VOLUME, DISSIPATION)
 
 
 TEXT = ("note", "unstable", "control")   # history.csv's columns that are not numbers
@@ -39,9 +47,13 @@ def measure(nodes: tuple[int, int, int], control: list[str], out: Path) -> dict:
     initial = rows[0]["cut_cells"] if rows else 0
     grown = [r for r in rows if r["cut_cells"] > initial]
     before = [r for r in rows if r["cut_cells"] <= initial]
+    peak = max(range(len(rows)), key=lambda i: rows[i]["pressure"], default=None)
     return {"nodes": nodes, "control": control[1], "completed": summary["completed"],
-            "steps": summary["steps"], "wall_s": wall,
+            "end": summary.get("end") or "exit 3", "steps": summary["steps"], "wall_s": wall,
             "peak_pressure": max((r["pressure"] for r in before), default=None),
+            "path_peak_pressure": None if peak is None else rows[peak]["pressure"],
+            "path_peak_step": None if peak is None else int(rows[peak]["step"]),
+            "first_growth_step": int(grown[0]["step"]) if grown else None,
             "pressure_after_growth": grown[0]["pressure"] if grown else None,
             "volume_at_growth": grown[0]["volume_total"] if grown else None,
             "mechanism": summary.get("mechanism"), "failure": summary["failure"]}
@@ -49,6 +61,27 @@ def measure(nodes: tuple[int, int, int], control: list[str], out: Path) -> dict:
 
 def fmt(value: float | None, scale: float = 1e-6) -> str:
     return "—" if value is None else f"{value * scale:.3g}"
+
+
+def at_step(value: float | None, step: int | None) -> str:
+    return "—" if value is None else f"{fmt(value)} ({step})"
+
+
+READING = """
+Pressure control stops at the breakdown on every mesh (the failure messages are in the JSON): past the
+peak pressure there is no equilibrium at a higher pressure. Volume control passes it: the pressure falls
+as the cracks grow and rises again between growth steps (saw teeth; the middle fracture, shadowed, does
+not grow). Dissipation control passes it too and also follows the steps where the opening volume falls.
+The initiation pressure is the highest before the first growth beyond the flaws; the breakdown pressure
+the highest of the path, which can come after the growth has started (the fractures then grow stably for
+a while). Where the near-void cut cells opened a mechanism (injection compliance above 1e3 × the elastic
+one, `mechanism` in summary.json) the table gives the injected volume: the states beyond it are not
+physical. Where volume control stopped (exit 3), a post-step cut of many cells at once found no
+equilibrium (the `failure` in the JSON). Each run's wall time is to where it stopped; a failed breakdown
+under pressure control spends most of it in the stepper's recovery attempts. The pressures depend on the
+mesh, as the paper warns (the bond law has no length scale): the coarsest mesh resolves the disc's radius
+with two cells.
+"""
 
 
 def main() -> None:
@@ -63,40 +96,33 @@ def main() -> None:
         rows = []
         with tempfile.TemporaryDirectory() as tmp:
             for nodes in MESHES:
-                for control in (PRESSURE, VOLUME):
+                for control in CONTROLS:
                     out = Path(tmp) / f"{control[1]}-{'x'.join(map(str, nodes))}"
                     rows.append(measure(nodes, control, out))
                     print(rows[-1], flush=True)
         Path(args.results).mkdir(parents=True, exist_ok=True)
         (Path(args.results) / "hydraulic_controls.json").write_text(json.dumps(rows, indent=1))
-    lines = ["# Hydraulic fractures: pressure against volume control", "",
+    lines = ["# Hydraulic fractures: pressure, volume and dissipation control", "",
              "Generated by `bin/fx python3 bench/hydraulic_controls.py` (serial; every number in "
              "`bench/results/hydraulic_controls.json`). Scene: `cases/hydraulic_fractures.py`, fractures of "
              "radius 0.3 m, 0.3 m apart, default rule and contact; pressure control in steps of 0.25 MPa, "
-             "volume control in steps of 2 cm³.", "",
-             "| nodes | tets | control | steps | completed | breakdown pressure [MPa] | pressure after the "
-             "first growth [MPa] | mechanism at [cm³] | wall time / pressure control |",
-             "|---|---:|---|---:|---|---:|---:|---:|---:|"]
+             "volume control in steps of 2 cm³, dissipation control from the first pressure step that "
+             f"dissipates, {DISSIPATION_STEPS} steps in all.", "",
+             "| nodes | tets | control | steps | end | initiation pressure [MPa] | breakdown pressure "
+             "[MPa] (step) | pressure after the first growth [MPa] (step) | mechanism at [cm³] | "
+             "wall time / pressure control |",
+             "|---|---:|---|---:|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         nx, ny, nz = r["nodes"]
         base = next(b for b in rows if b["nodes"] == r["nodes"] and b["control"] == "pressure")
         mech = r["mechanism"]
         tets = 5 * (nx - 1) * (ny - 1) * (nz - 1)
         lines.append(f"| {nx}×{ny}×{nz} | {tets:,} | {r['control']} | {r['steps']} | "
-                     f"{'yes' if r['completed'] else 'no (exit 3)'} | {fmt(r['peak_pressure'])} | "
-                     f"{fmt(r['pressure_after_growth'])} | {fmt(mech['volume'] if mech else None, 1e6)} | "
-                     f"{r['wall_s'] / base['wall_s']:.2f} |")
-    lines += ["", "Pressure control stops at the breakdown on every mesh (the failure messages are in the "
-              "JSON): past the peak pressure there is no equilibrium at a higher pressure. Volume control "
-              "passes it: the pressure falls as the cracks grow and rises again between growth steps (saw "
-              "teeth; the middle fracture, shadowed, does not grow). Where the near-void cut cells opened a "
-              "mechanism (injection compliance above 1e3 × the elastic one, `mechanism` in summary.json) "
-              "the table gives the injected volume: the states beyond it are not physical. Where volume "
-              "control stopped (exit 3), a post-step cut of many cells at once found no equilibrium (the "
-              "`failure` in the JSON). Each run's wall time is to where it stopped; a failed breakdown "
-              "under pressure control spends most of it in the stepper's recovery attempts. The breakdown "
-              "pressure depends on the mesh, as the paper warns (the bond law has no length scale): the "
-              "coarsest mesh resolves the disc's radius with two cells.", ""]
+                     f"{r['end']} | {fmt(r['peak_pressure'])} | "
+                     f"{at_step(r['path_peak_pressure'], r['path_peak_step'])} | "
+                     f"{at_step(r['pressure_after_growth'], r['first_growth_step'])} | "
+                     f"{fmt(mech['volume'] if mech else None, 1e6)} | {r['wall_s'] / base['wall_s']:.2f} |")
+    lines += ["", " ".join(READING.split()), ""]
     Path(args.docs).mkdir(exist_ok=True)
     (Path(args.docs) / "hydraulic_controls.md").write_text("\n".join(lines))
 
