@@ -71,7 +71,7 @@ bench: env
 	$(FX) python3 bench/mesh_objectivity.py
 	$(FX) python3 bench/crack_band_peaks.py
 	$(FX) python3 bench/fault_plane.py
-	$(FX) python3 bench/hydraulic_paper.py
+	$(FX) python3 bench/hydraulic_paper.py --budget 900
 	$(FX) python3 bench/paper_cases.py
 	$(FX) python3 bench/cylinder_meshes.py
 	$(FX) python3 bench/linear_solvers.py

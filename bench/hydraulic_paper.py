@@ -1,15 +1,20 @@
-"""The hydraulic fractures at the paper's mesh (30 × 44 × 30 nodes, 180,815 tets) under volume control,
-2 ranks: how far a run gets, its cost per step, and its crack in the paper's view.
+"""The hydraulic fractures at the paper's mesh (30 × 44 × 30 nodes, 180,815 tets) under volume and under
+dissipation control, 2 ranks: how far each run gets in the same time, its cost per step, and its crack
+in the paper's view.
 
-    bin/fx python3 bench/hydraulic_paper.py               # run into results/hydraulic_paper, then analyse
-    bin/fx python3 bench/hydraulic_paper.py --runs-dir D --budget 3600   # into D/hydraulic_fractures
-    bin/fx python3 bench/hydraulic_paper.py --analyse D/hydraulic_fractures   # analyse a run directory only
+    bin/fx python3 bench/hydraulic_paper.py         # both runs into results/hydraulic_paper/, then analyse
+    bin/fx python3 bench/hydraulic_paper.py --runs-dir D --budget 900   # into D/<job>
+    bin/fx python3 bench/hydraulic_paper.py --case hydraulic_fractures --analyse D/hydraulic_fractures
 
-The run is `cases/hydraulic_fractures.py --control volume --checkpoint-every 10` (the case's defaults
-otherwise: discs of radius 0.15 m, 0.2 m apart, 2e-7 m³ per step, 142 steps), stopped at the budget.
-The analysis writes bench/results/hydraulic_paper.json (the run's history and summary copied beside it)
-and docs/hydraulic_paper.png: the pressure against the injected volume, the first growth and the
-breakdown marked, and the crack surface coloured by the step that cut each section (the flaws grey).
+The runs are `cases/hydraulic_fractures.py --control volume` (job hydraulic_fractures) and `--control
+dissipation` (job hydraulic_dissipation), each with `--checkpoint-every 10` and the case's defaults
+otherwise (discs of radius 0.15 m, 0.2 m apart; 2e-7 m³ per step, or the paper's 75 kPa steps until a
+step dissipates), stopped at the budget, one after the other. The analysis of a run writes
+bench/results/hydraulic_paper<suffix>.json (the run's history and summary copied beside it) and
+docs/hydraulic_paper<suffix>.png (suffix "" for volume, "_dissipation"): the pressure against the
+injected volume, the first growth and the breakdown marked, and the crack surface coloured by the step
+that cut each section (the flaws grey). Once both are analysed, docs/hydraulic_paper.md compares them
+at equal wall times.
 """
 
 from __future__ import annotations
@@ -24,10 +29,12 @@ from case_runs import ROOT, history
 from paper_runs import keep_run_files, polygons_and_steps
 
 RESULTS = ROOT / "bench" / "results"
-RUN_ARGS = ["--control", "volume", "--checkpoint-every", "10"]
+JOBS = {"hydraulic_fractures": ("volume", ""), "hydraulic_dissipation": ("dissipation", "_dissipation")}
+"""job name -> (control, suffix of its results and figure)"""
+CHECKPOINTS = (150.0, 300.0, 600.0, 900.0)     # the wall times [s] docs/hydraulic_paper.md compares at
 
 
-def analyse(out: Path, docs: Path) -> dict:
+def analyse(out: Path, docs: Path, suffix: str = "") -> dict:
     rows = history(out)
     num = {k: np.array([float(r[k]) for r in rows]) for k in ("step", "pressure", "volume_total", "cut_cells",
                                                              "wall_s", "area_lower", "area_middle",
@@ -48,19 +55,61 @@ def analyse(out: Path, docs: Path) -> dict:
         "last": {k: float(v[-1]) for k, v in num.items()},
     }
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "hydraulic_paper.json").write_text(json.dumps(result, indent=1))
-    keep_run_files(out, RESULTS / "hydraulic_paper")
+    (RESULTS / f"hydraulic_paper{suffix}.json").write_text(json.dumps(result, indent=1))
+    keep_run_files(out, RESULTS / f"hydraulic_paper{suffix}")
     marks = [(f"first growth (step {int(num['step'][first])})" if first is not None else "first growth",
               first, "s", "darkorange"),
              (f"peak pressure (step {int(num['step'][peak])})", peak, "v", "crimson")]
-    paper_runs.figure(docs / "hydraulic_paper.png", 1e6 * num["volume_total"], 1e-6 * num["pressure"],
+    paper_runs.figure(docs / f"hydraulic_paper{suffix}.png", 1e6 * num["volume_total"],
+                      1e-6 * num["pressure"],
                       ("injected volume [cm³]", "fluid pressure [MPa]", "pressure against volume"), marks,
                       *polygons_and_steps(out), ("x [m]", "y (well) [m]", "z [m]"), (15, -25))
+    compare(docs)
     return result
 
 
+def progress(rows: list[dict], wall: float) -> dict | None:
+    """The run's state at `wall` seconds of stepping: its last step done by then (None: it stopped
+    before)."""
+    done = np.cumsum([float(r["wall_s"]) for r in rows])
+    if not len(done) or done[-1] < wall:
+        return None
+    row = rows[int(np.searchsorted(done, wall, side="right")) - 1]
+    return {"step": int(row["step"]), "volume": float(row["volume_total"]),
+            "pressure": float(row["pressure"]), "cut_cells": int(float(row["cut_cells"])),
+            "outer_area": 0.5 * (float(row["area_lower"]) + float(row["area_upper"]))}
+
+
+def compare(docs: Path) -> None:
+    """docs/hydraulic_paper.md: both controls' runs at CHECKPOINTS, once both are analysed."""
+    runs = {name: RESULTS / f"hydraulic_paper{suffix}" / "history.csv" for name, (_, suffix) in JOBS.items()}
+    if not all(path.exists() for path in runs.values()):
+        return
+    lines = ["# Hydraulic fractures at the paper's mesh: volume against dissipation control", "",
+             "Generated by `bin/fx python3 bench/hydraulic_paper.py` (2 ranks, 30 × 44 × 30 nodes, the "
+             "case's defaults, one run after the other on the otherwise idle machine; the runs' histories "
+             "in `bench/results/hydraulic_paper*/`). Each row is a run's last step done by that wall time "
+             "of stepping.", "",
+             "| wall [s] | control | step | injected volume [cm³] | pressure [MPa] | cut cells | "
+             "each outer fracture [m²] |", "|---:|---|---:|---:|---:|---:|---:|"]
+    for wall in CHECKPOINTS:
+        for name, (control, _) in JOBS.items():
+            state = progress(history(runs[name].parent), wall)
+            if state is None:
+                lines.append(f"| {wall:.0f} | {control} | stopped before | | | | |")
+                continue
+            lines.append(f"| {wall:.0f} | {control} | {state['step']} | {1e6 * state['volume']:.3f} | "
+                         f"{1e-6 * state['pressure']:.3f} | {state['cut_cells']} | "
+                         f"{state['outer_area']:.4f} |")
+    lines += ["", "Figures: `docs/hydraulic_paper.png` (volume control), "
+              "`docs/hydraulic_paper_dissipation.png` (dissipation control).", ""]
+    (docs / "hydraulic_paper.md").write_text("\n".join(lines))
+
+
 def main(argv=None) -> int:
-    jobs = {"hydraulic_fractures": ("hydraulic_fractures.py", RUN_ARGS, analyse)}
+    jobs = {name: ("hydraulic_fractures.py", ["--control", control, "--checkpoint-every", "10"],
+                   lambda out, docs, suffix=suffix: analyse(out, docs, suffix))
+            for name, (control, suffix) in JOBS.items()}
     return paper_runs.main(argv, __doc__, jobs, ROOT / "results" / "hydraulic_paper")
 
 
