@@ -14,8 +14,8 @@ breakdown pressure.
   breakdown pressure, the highest of the path, and the initiation pressure, the highest before the first
   growth beyond the flaws.
 
-Each with the paper's law and with G_f (case 1: 150 J/m², hydraulic: 300 J/m²; both let every mesh's
-cells dissipate it, docs/design.md §3). The spread is max/min − 1 over the three meshes.
+Each with the paper's law and with G_f (case 1: 150 and 400 J/m², hydraulic: 300 J/m²; each lets every
+mesh's cells dissipate it, docs/design.md §3). The spread is max/min − 1 over the three meshes.
 """
 
 from __future__ import annotations
@@ -26,25 +26,35 @@ import tempfile
 from pathlib import Path
 
 import hydraulic_controls
+import numpy as np
 from case_runs import ROOT, chosen_scenes, history, kept_paper_row, run_case, scenes_parser, spread
 
 from cases import two_horizontal_cracks
+from rockfrac_fx.materials.vmib import VMIBParameters, crack_band_stretch
 
 SCENES = ("case1", "hydraulic")
 CASE1_MESHES = ((6, 10, 14), (8, 14, 20), (10, 18, 26))
-CASE1_ENERGY = 150.0
-HYDRAULIC_ENERGY = 300.0
+CASE1_ENERGIES = (150.0, 400.0)
+HYDRAULIC_ENERGIES = (300.0,)
 
 
 def measure_case1(nodes, energy: float | None, out: Path) -> dict:
     extra = [] if energy is None else ["--fracture-energy", str(energy)]
     argv = ["--nodes", *map(str, nodes), "--control", "displacement", "--end-force", "0.9", *extra]
-    summary, wall = run_case("two_horizontal_cracks.py", argv, out, ranks=2, exit_codes=(0, 3))
+    _, wall = run_case("two_horizontal_cracks.py", argv, out, ranks=2, exit_codes=(0, 3))
+    return case1_row(nodes, energy, out, wall)
+
+
+def case1_row(nodes, energy: float | None, out: Path, wall: float) -> dict:
+    """The row of case 1's run in `out` (its summary and history), `wall` [s] its wall time."""
+    summary = json.loads((out / "summary.json").read_text())
     rows = history(out)
     force = [abs(float(r["force"])) for r in rows]
     return {"nodes": list(nodes), "h": 1.0 / (nodes[2] - 1), "fracture_energy": energy,
             "end": summary.get("end") or "exit 3", "steps": summary["steps"], "wall_s": wall,
             "peak": max(force, default=float("nan")),
+            "first_damage_step": (summary.get("first_damage") or {}).get("step"),
+            "peak_step": (summary.get("peak") or {}).get("step"),
             "stiffness": force[0] / abs(float(rows[0]["displacement"])) if rows else float("nan")}
 
 
@@ -61,8 +71,8 @@ def finite(value: float | None) -> float:
     return float("nan") if value is None else value
 
 
-MEASURES = {"case1": (measure_case1, CASE1_MESHES, CASE1_ENERGY),
-            "hydraulic": (measure_hydraulic, hydraulic_controls.MESHES, HYDRAULIC_ENERGY)}
+MEASURES = {"case1": (measure_case1, CASE1_MESHES, CASE1_ENERGIES),
+            "hydraulic": (measure_hydraulic, hydraulic_controls.MESHES, HYDRAULIC_ENERGIES)}
 
 
 def render(results: dict, docs: Path) -> None:
@@ -88,7 +98,8 @@ def render(results: dict, docs: Path) -> None:
             spreads = [f"{head.split(' [')[0]} {100 * spread(r[key] for r in chosen):.1f} %"
                        for key, head in columns]
             lines.append(f"\nSpread over the meshes, {law}: {', '.join(spreads)}.")
-        stiffness = [r["stiffness"] for r in rows if r["fracture_energy"] is not None and "stiffness" in r]
+        stiffness = list({tuple(r["nodes"]): r["stiffness"] for r in rows       # one per mesh: a linear step
+                          if r["fracture_energy"] is not None and "stiffness" in r}.values())
         if stiffness:
             lines.append("\nThe elastic stiffness F/u of the first (linear) step on the same meshes, "
                          f"{', '.join(f'{1e-9 * k:.4g}' for k in stiffness)} GN/m, spreads "
@@ -101,13 +112,11 @@ def render(results: dict, docs: Path) -> None:
 
 
 def reading(case1: list[dict], hydraulic: list[dict], paper: dict | None) -> list[str]:
-    """What case 1's rows say: with the band's onset past the bonds' peaks (docs/design.md §3) its peak
-    is the paper law's on each mesh, so the band cannot make it mesh-objective; and the paper law's
-    peak goes with √h (`paper`: the case's run at its paper mesh, bench/paper_cases.py, if there)."""
+    """What the rows say: case 1's peaks with each G_f against the paper law's, with the band's stretch
+    on each mesh; the paper law's case-1 peak against √h (`paper`: the case's run at its paper mesh,
+    bench/paper_cases.py, if there); and where the hydraulic peaks came."""
     law = {tuple(r["nodes"]): r for r in case1 if r["fracture_energy"] is None}
-    ratios = [r["peak"] / law[tuple(r["nodes"])]["peak"] - 1 for r in case1
-              if r["fracture_energy"] is not None and tuple(r["nodes"]) in law]
-    if not ratios:
+    if not law:
         return []
     points = [(r["h"], r["peak"]) for r in law.values()]
     if paper is not None:
@@ -118,9 +127,25 @@ def reading(case1: list[dict], hydraulic: list[dict], paper: dict | None) -> lis
         count=len(points), h_max=max(hs), h_min=min(hs), spread=100 * spread(forces),
         values=", ".join(f"{1e-3 * v:.0f}" for v in scaled), scaled_spread=100 * spread(scaled),
         paper="" if paper is None else " (the last at the paper's mesh, bench/paper_cases.py)")
-    return ["## Reading", "", "- " + " ".join(CASE1_READING.split()).format(
-        within=100 * max(map(abs, ratios))), "- " + " ".join(root_h.split()),
-        "- " + " ".join(HYDRAULIC_READING.split()).format(steps=hydraulic_steps(hydraulic)), ""]
+    bands = [band_reading(energy, [r for r in case1 if r["fracture_energy"] == energy], law)
+             for energy in sorted({r["fracture_energy"] for r in case1} - {None})]
+    return ["## Reading", "", "- " + " ".join(root_h.split()), *bands, "- " + " ".join(CASE1_BAND.split()),
+            "- " + " ".join(HYDRAULIC_READING.split()).format(steps=hydraulic_steps(hydraulic)), ""]
+
+
+def band_reading(energy: float, rows: list[dict], law: dict) -> str:
+    """Case 1 with this G_f: β of a band one cell thick per mesh, the peaks against the paper law's, and
+    the steps of the first damage and of the peak where the rows have them."""
+    p = VMIBParameters()
+    betas = [float(crack_band_stretch(energy, np.array([r["h"]]), p.E, p.nu, p.eps_t, p.c, p.n)[0])
+             for r in rows]
+    against = [f"{100 * (r['peak'] / law[tuple(r['nodes'])]['peak'] - 1):+.1f} %" for r in rows
+               if tuple(r["nodes"]) in law]
+    steps = [f"{r['first_damage_step']} → {r['peak_step']}" for r in rows if r.get("peak_step") is not None]
+    return (f"- Case 1, G_f = {energy:g} J/m²: the stretch past the onset of a band one cell thick is "
+            f"β = {' / '.join(f'{b:.3g}' for b in betas)} on the three meshes (coarse to fine); the peak "
+            f"force is the paper law's {' / '.join(against)}"
+            + (f"; first damaged cells → peak at steps {', '.join(steps)}" if steps else "") + ".")
 
 
 def hydraulic_steps(rows: list[dict]) -> str:
@@ -143,17 +168,20 @@ band that acts only past the cells' peaks leaves it so.
 """
 
 
-CASE1_READING = """
-Case 1's peak with G_f is the paper law's on each mesh to within {within:.1f} %: the peak comes one to
-three load steps after the first cells at the flaw tips soften (2026-12-16: first damaged cells at steps
-27 / 23 / 20, peaks at 29 / 27 / 21), so the band, which changes a bond's branch only past its onset
-(m = 4, docs/design.md §3), has barely acted by then, and the crack runs from there. A peak that comes
-at initiation is set by the strength the flaw tip's cells see, which rises as the cells shrink into the
-tip's stress concentration, not by the energy the band dissipates after it; so the crack band leaves it
-as mesh-dependent as the paper's law. Stretched from the bonds' peaks (`--band-onset 1`) the band acted
-before the peak and the spread was 17.7 % on these meshes (2026-12-16), at the price of raising every
-cell's peak stress with 1/h (docs/design.md §3). Objective initiation needs the tip resolved over the
-process zone, or a stretch that starts when a cell itself peaks (not built).
+CASE1_BAND = """
+How the band moves case 1's peak depends on how much stress its tail past the onset carries. The onset
+is at m = 4 on each bond's branch (the ray force down to 67 % of its peak, docs/design.md §3); before it
+the branch is the paper's. With the shorter tail of 150 J/m² each peak came one to three load steps
+after the first cells at the flaw tips softened (2026-12-16: first damaged cells at steps 27 / 23 / 20,
+peaks at 29 / 27 / 21): the initiation, the √h above, whatever the stretch. With 400 J/m² the tail holds
+the tip cells' stress while their neighbours load: the first damage still comes at the paper law's
+initiation load, but the peak comes several load steps later and well above it (the steps above), and
+the spread over the meshes is a third of the paper law's (2026-12-17; the finest run stopped by hand
+after 31 steps, its force flat to 1e-4 over the last two while step 32 sat in the stepper's recovery).
+The peak still falls with the cell size: the finer mesh's tip cells start softening from a lower load.
+Stretched from the bonds' peaks (`--band-onset 1`) at 150 J/m² the spread was 17.8 % (1458 / 1369 /
+1238 kN, 2026-12-17; 17.7 % on 2026-12-16), at the price of raising every cell's peak stress with 1/h
+(docs/design.md §3).
 """
 
 HYDRAULIC_READING = """
@@ -179,11 +207,11 @@ def main() -> None:
     results = json.loads(saved.read_text()) if saved.exists() else {}
     with tempfile.TemporaryDirectory() as tmp:
         for scene in scenes:
-            measure, meshes, energy_on = MEASURES[scene]
+            measure, meshes, energies = MEASURES[scene]
             before, results[scene] = results.get(scene, []), []
             for nodes in meshes:
                 kept = kept_paper_row(args, before, "nodes", list(nodes))
-                for energy in (None, energy_on):
+                for energy in (None, *energies):
                     out = Path(tmp) / f"{scene}_{'x'.join(map(str, nodes))}_{energy}"
                     row = kept if energy is None and kept is not None else measure(nodes, energy, out)
                     results[scene].append(row)
