@@ -78,9 +78,11 @@ a while). Where the near-void cut cells opened a mechanism (injection compliance
 one, `mechanism` in summary.json) the table gives the injected volume: the states beyond it are not
 physical. Where volume control stopped (exit 3), a post-step cut of many cells at once found no
 equilibrium (the `failure` in the JSON). Each run's wall time is to where it stopped; a failed breakdown
-under pressure control spends most of it in the stepper's recovery attempts. The pressures depend on the
-mesh, as the paper warns (the bond law has no length scale): the coarsest mesh resolves the disc's radius
-with two cells.
+under pressure control spends most of it in the stepper's recovery attempts (2026-12-17: another
+benchmark's 2-rank runs shared the machine with this one, so its wall ratios are indicative only; the
+pressure and volume rows of 2026-12-16, run alone, had volume control at 0.14–0.69 of pressure
+control). The pressures depend on the mesh, as the paper warns (the bond law has no length scale): the
+coarsest mesh resolves the disc's radius with two cells.
 """
 
 
