@@ -10,12 +10,13 @@ breakdown pressure.
   its peak, or stops, exit 3, where load control has no equilibrium past it): the peak force.
 - The hydraulic fractures (cases/hydraulic_fractures.py, the scene and the dissipation control of
   bench/hydraulic_controls.py: radius 0.3 m, 0.3 m apart, pressure steps of 0.25 MPa until a step
-  dissipates, then prescribed dissipation) on 8×12×8, 10×16×10 and 12×18×12 nodes, serially: the
-  breakdown pressure, the highest of the path, and the initiation pressure, the highest before the first
-  growth beyond the flaws.
+  dissipates, then prescribed dissipation) on 8×12×8, 10×16×10 and 12×18×12 nodes, serially, and on
+  16×24×16 nodes on 2 ranks: the breakdown pressure, the highest of the path, and the initiation
+  pressure, the highest before the first growth beyond the flaws.
 
 Each with the paper's law and with G_f (case 1: 150 and 400 J/m², hydraulic: 300 J/m²; each lets every
-mesh's cells dissipate it, docs/design.md §3). The spread is max/min − 1 over the three meshes.
+mesh's cells dissipate it, docs/design.md §3). The spread is max/min − 1 over the meshes (for the
+hydraulic scene also over the finest three).
 """
 
 from __future__ import annotations
@@ -60,7 +61,13 @@ def case1_row(nodes, energy: float | None, out: Path, wall: float) -> dict:
 
 def measure_hydraulic(nodes, energy: float | None, out: Path) -> dict:
     extra = [] if energy is None else ["--fracture-energy", str(energy)]
-    row = hydraulic_controls.measure(nodes, [*hydraulic_controls.DISSIPATION, *extra], out)
+    row = hydraulic_controls.measure(nodes, [*hydraulic_controls.DISSIPATION, *extra], out,
+                                     ranks=HYDRAULIC_RANKS.get(tuple(nodes), 1))
+    return hydraulic_row(nodes, energy, row)
+
+
+def hydraulic_row(nodes, energy: float | None, row: dict) -> dict:
+    """This benchmark's row of a hydraulic_controls row."""
     return {"nodes": list(nodes), "h": 1.5 / (nodes[1] - 1), "fracture_energy": energy,
             "end": row["end"], "steps": row["steps"], "wall_s": row["wall_s"],
             "peak": finite(row["path_peak_pressure"]), "peak_step": row["path_peak_step"],
@@ -71,8 +78,10 @@ def finite(value: float | None) -> float:
     return float("nan") if value is None else value
 
 
+HYDRAULIC_MESHES = (*hydraulic_controls.MESHES, (16, 24, 16))
+HYDRAULIC_RANKS = {(16, 24, 16): 2}      # the finest on 2 ranks, the others serially
 MEASURES = {"case1": (measure_case1, CASE1_MESHES, CASE1_ENERGIES),
-            "hydraulic": (measure_hydraulic, hydraulic_controls.MESHES, HYDRAULIC_ENERGIES)}
+            "hydraulic": (measure_hydraulic, HYDRAULIC_MESHES, HYDRAULIC_ENERGIES)}
 
 
 def render(results: dict, docs: Path) -> None:
@@ -95,9 +104,14 @@ def render(results: dict, docs: Path) -> None:
         for energy in sorted({r["fracture_energy"] for r in rows}, key=lambda e: e or 0.0):
             law = "paper's law" if energy is None else f"G_f = {energy:g} J/m²"
             chosen = [r for r in rows if r["fracture_energy"] == energy]
-            spreads = [f"{head.split(' [')[0]} {100 * spread(r[key] for r in chosen):.1f} %"
-                       for key, head in columns]
-            lines.append(f"\nSpread over the meshes, {law}: {', '.join(spreads)}.")
+            finest = sorted({tuple(r["nodes"]) for r in chosen}, key=lambda n: n[0] * n[1] * n[2])[-3:]
+            for name, subset in (("the meshes", chosen),
+                                 ("the finest three", [r for r in chosen if tuple(r["nodes"]) in finest])):
+                if name != "the meshes" and len(subset) == len(chosen):
+                    continue
+                spreads = [f"{head.split(' [')[0]} {100 * spread(r[key] for r in subset):.1f} %"
+                           for key, head in columns]
+                lines.append(f"\nSpread over {name}, {law}: {', '.join(spreads)}.")
         stiffness = list({tuple(r["nodes"]): r["stiffness"] for r in rows       # one per mesh: a linear step
                           if r["fracture_energy"] is not None and "stiffness" in r}.values())
         if stiffness:

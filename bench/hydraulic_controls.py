@@ -40,23 +40,34 @@ def numbers(out: Path) -> list[dict]:
     return [{k: v if k in TEXT else float(v) for k, v in row.items()} for row in history(out)]
 
 
-def measure(nodes: tuple[int, int, int], control: list[str], out: Path) -> dict:
-    summary, wall = run_case("hydraulic_fractures.py", [*SCENE, "--nodes", *map(str, nodes), *control], out,
-                             exit_codes=(0, 3))
+def measure(nodes: tuple[int, int, int], control: list[str], out: Path, ranks: int = 1) -> dict:
+    """Run the scene on `nodes` under `control` (its options) into `out` on `ranks` ranks: its row."""
+    _, wall = run_case("hydraulic_fractures.py", [*SCENE, "--nodes", *map(str, nodes), *control], out,
+                       ranks=ranks, exit_codes=(0, 3))
+    return run_row(nodes, control[1], out, wall)
+
+
+def run_row(nodes: tuple[int, int, int], control: str, out: Path, wall: float) -> dict:
+    """The row of the run in `out` (its summary and history), `wall` [s] its wall time; a run stopped
+    from outside (its summary still `running`) ends "stopped after step N"."""
+    summary = json.loads((out / "summary.json").read_text())
     rows = numbers(out)
     initial = rows[0]["cut_cells"] if rows else 0
     grown = [r for r in rows if r["cut_cells"] > initial]
     before = [r for r in rows if r["cut_cells"] <= initial]
     peak = max(range(len(rows)), key=lambda i: rows[i]["pressure"], default=None)
-    return {"nodes": nodes, "control": control[1], "completed": summary["completed"],
-            "end": summary.get("end") or "exit 3", "steps": summary["steps"], "wall_s": wall,
+    end = summary.get("end") or "exit 3"
+    if summary.get("running"):
+        end = f"stopped after step {summary['steps']}"
+    return {"nodes": list(nodes), "control": control, "completed": summary["completed"],
+            "end": end, "steps": summary["steps"], "wall_s": wall,
             "peak_pressure": max((r["pressure"] for r in before), default=None),
             "path_peak_pressure": None if peak is None else rows[peak]["pressure"],
             "path_peak_step": None if peak is None else int(rows[peak]["step"]),
             "first_growth_step": int(grown[0]["step"]) if grown else None,
             "pressure_after_growth": grown[0]["pressure"] if grown else None,
             "volume_at_growth": grown[0]["volume_total"] if grown else None,
-            "mechanism": summary.get("mechanism"), "failure": summary["failure"]}
+            "mechanism": summary.get("mechanism"), "failure": summary.get("failure")}
 
 
 def fmt(value: float | None, scale: float = 1e-6) -> str:
