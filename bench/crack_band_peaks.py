@@ -205,8 +205,10 @@ flaws (at their rims). Where the peak comes after the first growth the fractures
 a rising pressure, and the energy a unit of crack area dissipates sets it (G_f with the band, the paper
 law's energy density times h without it); where it comes at the first growth it is an initiation, set
 by the rim cells' strength as case 1's peak. The steps of the peak and of the first growth: {steps}.
-Until 2026-12-16 these runs were volume-controlled and measured the initiation only (with G_f it spread
-13.5 %; with `--band-onset 1` 19.8 %).
+A run stopped before its last step gives a lower bound of its breakdown (2026-12-17: the 16×24×16 runs,
+stopped by hand for time, the one with G_f 15 steps past its highest pressure while its step 60 sat in
+cut-backs). Until 2026-12-16 these runs were volume-controlled and measured the initiation only (with
+G_f it spread 13.5 %; with `--band-onset 1` 19.8 %).
 """
 
 
