@@ -177,8 +177,8 @@ spreads {scaled_spread:.1f} %{paper}. That is the signature of a strength criter
 cell at a flaw's tip carries the mean of the tip's singular stress, K/√(2πr), over its size, so it
 reaches the bonds' strength at a stress intensity K ∝ σ_t √h, and the force, proportional to K, with it.
 The crack then runs (the cracks of this scene grow unstably under a rising K), so the peak is the
-initiation, and it falls without limit as h → 0: the paper's law has no mesh-converged peak here, and a
-band that acts only past the cells' peaks leaves it so.
+initiation, and it falls without limit as h → 0: the paper's law has no mesh-converged peak here, and
+a band with a short tail past its onset leaves it so (below).
 """
 
 
