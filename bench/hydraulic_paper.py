@@ -19,6 +19,7 @@ at equal wall times.
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 from pathlib import Path
@@ -108,7 +109,7 @@ def compare(docs: Path) -> None:
 
 def main(argv=None) -> int:
     jobs = {name: ("hydraulic_fractures.py", ["--control", control, "--checkpoint-every", "10"],
-                   lambda out, docs, suffix=suffix: analyse(out, docs, suffix))
+                   functools.partial(analyse, suffix=suffix))
             for name, (control, suffix) in JOBS.items()}
     return paper_runs.main(argv, __doc__, jobs, ROOT / "results" / "hydraulic_paper")
 
