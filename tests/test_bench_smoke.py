@@ -2,7 +2,7 @@
 `bench/vmib_assembly.py --quick` into a temporary directory), and the extrapolation of the paper-size
 runs (`bench/paper_cases.py`) on a synthetic history.
 
-Serial only (it times assemblies and compiles forms with a fresh JIT cache); ~15-30 s once the point
+Serial only (it times assemblies; the assembly bench compiles forms with a fresh JIT cache); ~15-30 s once the point
 laws of its three small rules are in the JIT cache.
 """
 
@@ -30,7 +30,9 @@ def _bench_module(name: str = "sphere_rules"):
 @pytest.mark.serial
 def test_sphere_rules_quick(tmp_path):
     bench = _bench_module()
-    assert bench.main(["--quick", "--out-dir", str(tmp_path)]) == 0
+    # --warm-cache: the rules' forms from the JIT cache. The compile timing with a fresh cache per rule
+    # (`make bench`) would add ~15 s here; test_vmib_assembly_quick times fresh compiles (its own code).
+    assert bench.main(["--quick", "--warm-cache", "--out-dir", str(tmp_path)]) == 0
     res = json.loads((tmp_path / "sphere_rules.json").read_text())
     assert (tmp_path / "sphere_rules.md").read_text().startswith("# Sphere rules")
     assert (tmp_path / "sphere_rules.png").stat().st_size > 10_000

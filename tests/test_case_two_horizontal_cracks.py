@@ -14,11 +14,12 @@ from rockfrac_fx.output import read_crack_sections
 from rockfrac_fx.validate import ParameterError
 
 # ny + nz even: the mesh is invariant under the scene's half-turn about the x axis. lebedev-14 integrates
-# the elastic tensor exactly (degree 5 ≥ 4); 4 steps of 0.2 ε_t·L reach past the first growth.
+# the elastic tensor exactly (degree 5 ≥ 4); 3 steps of 0.2 ε_t·L: the cracks first grow in the last
+# (at 0.6 ε_t·L), and the run ends there instead of following the unstable growth past the peak.
 # Displacement control: these tests read the first growth, which both controls reach alike (the
 # post-peak path, which dissipation control traces cell by cell, is bench/path_following.py's).
 NODES = (6, 8, 12)
-ARGS = ["--nodes", *map(str, NODES), "--rule", "lebedev-14", "--steps", "4", "--increment", "0.2",
+ARGS = ["--nodes", *map(str, NODES), "--rule", "lebedev-14", "--steps", "3", "--increment", "0.2",
         "--control", "displacement"]
 
 

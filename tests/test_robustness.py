@@ -2,8 +2,8 @@
 valid inputs still solve with the right physics (Poisson's ratio, load step, contact stiffness, full
 damage, Weibull shape, a fully cut layer) — or stop with a report when the residual turns NaN.
 
-The bad-input table runs the real command lines as subprocesses (serial only). Each runs under a guard
-that exits with code 97 if a mesh is built or a form is compiled, so "fails before any mesh or form"
+The bad-input table runs the real command lines (serial only), batched in guard subprocesses: each
+command ends with code 97 if a mesh is built or a form is compiled, so "fails before any mesh or form"
 is checked, not assumed. Everything else runs in-process, serially and under mpirun -n 2.
 """
 
@@ -12,7 +12,7 @@ import os
 import shutil
 import subprocess
 import sys
-import time
+import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import SimpleNamespace
@@ -140,48 +140,95 @@ BAD_INPUTS = {
                                            ["checkpoint-every = 6", "[0, 5]"]),
 }
 
-# Runs the entry point exactly as `python3 -m MODULE ARGS` / `python3 SCRIPT ARGS` would (runpy), after
-# replacing mesh construction and the FFCx JIT with a hard exit 97.
+# Runs entry points exactly as `python3 -m MODULE ARGS` / `python3 SCRIPT ARGS` would (runpy), many in one
+# process (the Python and DOLFINx imports, ~1.5 s, once per batch instead of once per command line), after
+# replacing mesh construction and the FFCx JIT with a guard that ends the command with code 97. Each
+# command's file descriptors 1 and 2 go to its own files (C-level output included); its exit code is
+# that of `sys.exit` (an uncaught exception: its traceback and 1, as the interpreter would). The plain
+# command lines of `bad_runs` (separate interpreters, no guard) check that a batch changes nothing.
 GUARD = """
-import os, runpy, sys
+import json, os, runpy, sys, tempfile, traceback
 import dolfinx.cpp.mesh, dolfinx.jit, dolfinx.mesh
+class Forbidden(BaseException):
+    pass
 def forbid(what):
     def stop(*args, **kwargs):
-        sys.stderr.write("GUARD: " + what + " before the input was checked\\n")
-        sys.stderr.flush()
-        os._exit(97)
+        raise Forbidden(what)
     return stop
 dolfinx.mesh.create_mesh = dolfinx.cpp.mesh.create_mesh = forbid("a mesh was built")
 dolfinx.jit.ffcx_jit = forbid("a form was compiled")
-kind, target, *args = sys.argv[1:]
-sys.argv = [target, *args]
-if kind == "-m":
-    runpy.run_module(target, run_name="__main__", alter_sys=True)
-else:
-    sys.path[0] = os.path.dirname(os.path.abspath(target))
-    runpy.run_path(target, run_name="__main__")
+def exit_code(e):
+    if e.code is None or isinstance(e.code, int):
+        return e.code or 0
+    print(e.code, file=sys.stderr)
+    return 1
+def run(kind, target, args):
+    files = [tempfile.TemporaryFile() for _ in range(2)]
+    saved, path0 = [os.dup(1), os.dup(2)], sys.path[0]
+    for fd, f in zip((1, 2), files):
+        os.dup2(f.fileno(), fd)
+    sys.argv = [target, *args]
+    try:
+        if kind == "-m":
+            runpy.run_module(target, run_name="__main__", alter_sys=True)
+        else:
+            sys.path[0] = os.path.dirname(os.path.abspath(target))
+            runpy.run_path(target, run_name="__main__")
+        code = 0
+    except SystemExit as e:
+        code = exit_code(e)
+    except Forbidden as e:
+        sys.stderr.write("GUARD: " + str(e) + " before the input was checked\\n")
+        code = 97
+    except BaseException:
+        traceback.print_exc()
+        code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    sys.path[0] = path0
+    for fd, old in zip((1, 2), saved):
+        os.dup2(old, fd)
+        os.close(old)
+    texts = []
+    for f in files:
+        f.seek(0)
+        texts.append(f.read().decode())
+    return [code, *texts]
+results, commands = sys.argv[1], json.loads(sys.argv[2])
+with open(results, "w") as f:
+    json.dump({key: run(*spec) for key, spec in commands.items()}, f)
 """
 
 
-def command(entry: tuple, args: list[str], guard: bool = True) -> list[str]:
-    if guard:
-        kind, target = ("-m", entry[1]) if entry[0] == "-m" else ("path", entry[0])
-        return [sys.executable, "-c", GUARD, kind, target, *args]
-    return [sys.executable, *entry, *args]
+def guarded(entry: tuple, args: list[str]) -> tuple[str, str, list[str]]:
+    """The (kind, target, arguments) of an entry point under the guard."""
+    return ("-m", entry[1], args) if entry[0] == "-m" else ("path", entry[0], args)
 
 
-def run(cmd: list[str], timeout: float = 60.0) -> tuple[int, str, str, float]:
-    """(exit code, stdout, stderr, wall time) of a subprocess in the repository."""
-    start = time.perf_counter()
+def run(cmd: list[str], timeout: float = 120.0) -> tuple[int, str, str]:
+    """(exit code, stdout, stderr) of a subprocess in the repository."""
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=timeout)
-    return p.returncode, p.stdout, p.stderr, time.perf_counter() - start
+    return p.returncode, p.stdout, p.stderr
 
 
-def run_all(commands: dict[str, list[str]]) -> dict[str, tuple[int, str, str, float]]:
-    """Run the commands concurrently, one per core (each is ~1.5 s of Python and DOLFINx imports)."""
-    with ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 2)) as pool:
-        futures = {key: pool.submit(run, cmd) for key, cmd in commands.items()}
-        return {key: f.result() for key, f in futures.items()}
+def run_guarded(commands: dict[str, tuple], plain: dict[str, list[str]] | None = None,
+                batches: int = 2) -> dict[str, tuple[int, str, str]]:
+    """Run the `guarded` commands in `batches` guard processes at once, and the `plain` command lines (a
+    process each) beside them: (exit code, stdout, stderr) by key."""
+    keys, plain = list(commands), plain or {}
+    with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(max_workers=batches + len(plain)) as pool:
+        jobs = []
+        for i in range(batches):
+            batch = json.dumps({key: commands[key] for key in keys[i::batches]})
+            results = Path(tmp) / f"batch{i}.json"
+            jobs.append((results, pool.submit(run, [sys.executable, "-c", GUARD, str(results), batch])))
+        singles = {key: pool.submit(run, cmd) for key, cmd in plain.items()}
+        runs = {}
+        for results, job in jobs:
+            code, out, err = job.result()
+            assert code == 0 and out == "" and err == "", f"the guard batch failed ({code}):\n{out}{err}"
+            runs |= {key: tuple(value) for key, value in json.loads(results.read_text()).items()}
+        return runs | {key: job.result() for key, job in singles.items()}
 
 
 def another_run(root: Path) -> tuple[Path, Path]:
@@ -202,15 +249,17 @@ def bad_runs(tmp_path_factory):
     a_file = root / "a_file.txt"
     a_file.write_text("not a directory\n")
     source, other = another_run(root / "runs")
-    commands = {key: command(entry, [a.format(file=a_file, restart=source, other=other) for a in args])
+    commands = {key: guarded(entry, [a.format(file=a_file, restart=source, other=other) for a in args])
                 for key, (entry, args, _) in BAD_INPUTS.items()}
-    # the same bad inputs without the guard: the plain command lines users type
-    for key in ("point-vmib-nu-0.25", "sneddon-cells-one", "demo-notch-outside"):
-        entry, args, _ = BAD_INPUTS[key]
-        commands["plain:" + key] = command(entry, args, guard=False)
     # the guard does fire once a mesh is built (valid input, never reaching the solve)
-    commands["guard-fires"] = command(SNEDDON, ["--cells", "2", "--out", str(a_file.parent / "guarded")])
-    return run_all(commands)
+    commands["guard-fires"] = guarded(SNEDDON, ["--cells", "2", "--out", str(a_file.parent / "guarded")])
+    # the same bad inputs without the guard, each in its own interpreter: the plain command lines users type
+    plain = {"plain:" + key: [sys.executable, *BAD_INPUTS[key][0], *BAD_INPUTS[key][1]]
+             for key in PLAIN}
+    return run_guarded(commands, plain)
+
+
+PLAIN = ("point-vmib-nu-0.25", "sneddon-cells-one", "demo-notch-outside")
 
 
 @pytest.mark.serial
@@ -218,7 +267,7 @@ def bad_runs(tmp_path_factory):
 def test_bad_input_is_one_line_and_exit_2(bad_runs, key):
     """Exit code 2 (not 97: nothing was built or compiled first), one line on stderr that names the
     parameter (and its allowed range where it has one), no traceback, nothing on stdout."""
-    code, out, err, _ = bad_runs[key]
+    code, out, err = bad_runs[key]
     lines = err.strip().splitlines()
     assert code == 2, f"exit code {code}:\n{err}"
     assert "Traceback" not in err
@@ -241,9 +290,9 @@ def test_negative_numbers_in_any_notation_are_values():
 def test_plain_command_lines_and_guard(bad_runs):
     """The plain command lines behave exactly as the guarded ones (the guard changes nothing before a
     mesh exists), and the guard does catch a mesh being built (valid input: exit 97)."""
-    for key in ("point-vmib-nu-0.25", "sneddon-cells-one", "demo-notch-outside"):
-        assert bad_runs["plain:" + key][:3] == bad_runs[key][:3]
-    code, _, err, _ = bad_runs["guard-fires"]
+    for key in PLAIN:
+        assert bad_runs["plain:" + key] == bad_runs[key]
+    code, _, err = bad_runs["guard-fires"]
     assert code == 97 and "GUARD: a mesh was built" in err, err
 
 
@@ -258,11 +307,11 @@ def test_bad_input_leaves_existing_results_alone(tmp_path):
     for name, text in files.items():
         (out / name).write_text(text)
     before = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.rglob("*") if p.is_file()}
-    runs = run_all({
-        "sneddon": command(SNEDDON, ["--out", str(out), "--pressure", "-1"]),
-        "demo": command(DEMO, ["--out", str(out), "--steps", "0"]),
+    runs = run_guarded({
+        "sneddon": guarded(SNEDDON, ["--out", str(out), "--pressure", "-1"]),
+        "demo": guarded(DEMO, ["--out", str(out), "--steps", "0"]),
     })
-    for key, (code, _, err, _) in runs.items():
+    for key, (code, _, err) in runs.items():
         assert code == 2, f"{key}: {err}"
     after = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.rglob("*") if p.is_file()}
     assert after == before
