@@ -2,8 +2,8 @@
 `bench/vmib_assembly.py --quick` into a temporary directory), and the extrapolation of the paper-size
 runs (`bench/paper_cases.py`) on a synthetic history.
 
-Serial only (it times assemblies; the assembly bench compiles forms with a fresh JIT cache); ~15-30 s once the point
-laws of its three small rules are in the JIT cache.
+Serial only (it times assemblies; the assembly bench compiles forms with a fresh JIT cache); ~15-30 s
+once the point laws of its three small rules are in the JIT cache.
 """
 
 from __future__ import annotations
