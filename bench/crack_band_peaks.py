@@ -185,17 +185,13 @@ a band with a short tail past its onset leaves it so (below).
 CASE1_BAND = """
 How the band moves case 1's peak depends on how much stress its tail past the onset carries. The onset
 is at m = 4 on each bond's branch (the ray force down to 67 % of its peak, docs/design.md §3); before it
-the branch is the paper's. With the shorter tail of 150 J/m² each peak came one to three load steps
-after the first cells at the flaw tips softened (2026-12-16: first damaged cells at steps 27 / 23 / 20,
-peaks at 29 / 27 / 21): the initiation, the √h above, whatever the stretch. With 400 J/m² the tail holds
-the tip cells' stress while their neighbours load: the first damage still comes at the paper law's
-initiation load, but the peak comes several load steps later and well above it (the steps above), and
-the spread over the meshes is a third of the paper law's (2026-12-17; the finest run stopped by hand
-after 31 steps, its force flat to 1e-4 over the last two while step 32 sat in the stepper's recovery).
-The peak still falls with the cell size: the finer mesh's tip cells start softening from a lower load.
-Stretched from the bonds' peaks (`--band-onset 1`) at 150 J/m² the spread was 17.8 % (1458 / 1369 /
-1238 kN, 2026-12-17; 17.7 % on 2026-12-16), at the price of raising every cell's peak stress with 1/h
-(docs/design.md §3).
+the branch is the paper's. With a short tail (β near 1 on the coarse meshes) each peak comes a few load
+steps after the first cells at the flaw tips soften: the initiation, the √h above, whatever the stretch.
+With a long tail the tip cells keep their stress while their neighbours load: the first damage still
+comes at the paper law's initiation load, but the peak comes several load steps later and well above it
+(the steps above). The peak still falls with the cell size, and a longer tail does not close the gap
+(docs/design.md §3, "What a longer tail does not fix"). A row whose end says it was stopped by hand
+holds the highest force it reached: a lower bound of its peak.
 """
 
 HYDRAULIC_READING = """
@@ -205,10 +201,7 @@ flaws (at their rims). Where the peak comes after the first growth the fractures
 a rising pressure, and the energy a unit of crack area dissipates sets it (G_f with the band, the paper
 law's energy density times h without it); where it comes at the first growth it is an initiation, set
 by the rim cells' strength as case 1's peak. The steps of the peak and of the first growth: {steps}.
-A run stopped before its last step gives a lower bound of its breakdown (2026-12-17: the 16×24×16 runs,
-stopped by hand for time, the one with G_f 15 steps past its highest pressure while its step 60 sat in
-cut-backs). Until 2026-12-16 these runs were volume-controlled and measured the initiation only (with
-G_f it spread 13.5 %; with `--band-onset 1` 19.8 %).
+A run stopped before its last step gives a lower bound of its breakdown.
 """
 
 
