@@ -38,6 +38,7 @@ from rockfrac_fx.epm.flaws import rectangle
 from rockfrac_fx.epm.method import ElementPartition
 from rockfrac_fx.loading import Displacement, Face, Fixed, Point
 from rockfrac_fx.materials.vmib import VMIBParameters
+from rockfrac_fx.run import log0
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.validate import ParameterError, check_finite_range, run_cli
 
@@ -114,8 +115,18 @@ def supports(args: argparse.Namespace, params: VMIBParameters) -> tuple[list[Fix
 
 
 def main(argv: list[str]) -> int:
+    """Run the scene; summary.json's parameters hold the crack planes it used (`crack_planes_z`): the
+    mid-layers nearest to the requested ones, so the cracks' distance is `--spacing` only to within a
+    cell (e.g. 0.154 m for 0.1 on 14 nodes along z), and a mesh study keeps its geometry only on meshes
+    whose mid-layers hold the planes."""
     args = parser().parse_args(argv)
-    return run_case(build(args), args, title="two horizontal cracks in tension")
+    scene = build(args)
+    planes = crack_planes(args.nodes, args.length, args.overlap, args.spacing)
+    log0(scene.domain.comm, f"crack planes at z = {planes[0]:.4g}, {planes[1]:.4g} m: "
+                            f"{planes[1] - planes[0]:.4g} m apart (--spacing {args.spacing:g}, on the "
+                            "nearest mid-layers)")
+    return run_case(scene, args, title="two horizontal cracks in tension",
+                    parameters={"crack_planes_z": planes})
 
 
 if __name__ == "__main__":

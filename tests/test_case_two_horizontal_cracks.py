@@ -78,6 +78,20 @@ def test_outputs_agree(run):
     assert summary["peak_force"] == pytest.approx(np.abs(history["force"]).max(), rel=1e-12)
 
 
+def test_summary_records_the_crack_planes_it_used(run):
+    """The planes are the mid-layers nearest to the requested ones (spacing 0.1 m about the centre):
+    each half a cell off a node plane, within half a cell of its request, and symmetric about the
+    centre (the half-turn); 1e-12: the coordinates' round-off."""
+    _, summary, _ = run
+    planes = np.array(summary["parameters"]["crack_planes_z"])
+    hz = L / (NODES[2] - 1)
+    layers = planes / hz - 0.5
+    np.testing.assert_allclose(layers, np.round(layers), atol=1e-12)
+    requested = L / 2 + np.array([-1, 1]) * summary["parameters"]["spacing"] / 2
+    assert np.all(np.abs(planes - requested) <= hz / 2 + 1e-12)
+    assert planes.sum() == pytest.approx(L, abs=1e-12)
+
+
 @pytest.mark.parametrize("option, value, named", [("--spacing", "0.05", "spacing"),
                                                    ("--increment", "0", "increment"),
                                                    ("--length", "0.5", "length")])
