@@ -5,18 +5,23 @@ breakdown pressure.
     bin/fx python3 bench/crack_band_peaks.py --report bench/results/crack_band_peaks.json   # md only
     bin/fx python3 bench/crack_band_peaks.py --scenes hydraulic   # run one scene, keep the other's rows
 
-- Case 1 (cases/two_horizontal_cracks.py) on 6×10×14, 8×14×20 and 10×18×26 nodes, 2 ranks, displacement
+- Case 1 (cases/two_horizontal_cracks.py) on 5×9×11, 8×14×20 and 12×21×31 nodes, 2 ranks, displacement
   control to just past the peak (`--end-force 0.9`: the run ends once the force has fallen to 90 % of
-  its peak, or stops, exit 3, where load control has no equilibrium past it): the peak force.
+  its peak, or stops, exit 3, where load control has no equilibrium past it): the peak force. The case
+  puts its crack planes on the mid-layers nearest to 0.1 m apart (summary.json `crack_planes_z`); these
+  meshes hold them 0.100 / 0.105 / 0.100 m apart. A refinement by 2 in z cannot keep them (a mid-layer
+  of a grid is a node plane of its halving): the meshes before 2026-12-17, 6×10×14 / 8×14×20 / 10×18×26,
+  held them 0.154 / 0.105 / 0.080 m apart, a different scene on each mesh.
 - The hydraulic fractures (cases/hydraulic_fractures.py, the scene and the dissipation control of
   bench/hydraulic_controls.py: radius 0.3 m, 0.3 m apart, pressure steps of 0.25 MPa until a step
   dissipates, then prescribed dissipation) on 8×12×8, 10×16×10 and 12×18×12 nodes, serially, and on
   16×24×16 nodes on 2 ranks: the breakdown pressure, the highest of the path, and the initiation
   pressure, the highest before the first growth beyond the flaws.
 
-Each with the paper's law and with G_f (case 1: 150 and 400 J/m², hydraulic: 300 J/m²; each lets every
-mesh's cells dissipate it, docs/design.md §3). The spread is max/min − 1 over the meshes (for the
-hydraulic scene also over the finest three).
+Each with the paper's law and with G_f (case 1: 400 J/m², hydraulic: 300 J/m²; each lets every mesh's
+cells dissipate it, docs/design.md §3: 150 J/m², the shorter tail the meshes before 2026-12-17 also ran,
+is refused on 5×9×11, whose 0.1 m cells are too thick for it). The spread is max/min − 1 over the
+meshes (for the hydraulic scene also over the finest three).
 """
 
 from __future__ import annotations
@@ -28,14 +33,14 @@ from pathlib import Path
 
 import hydraulic_controls
 import numpy as np
-from case_runs import ROOT, chosen_scenes, history, kept_paper_row, run_case, scenes_parser, spread
+from case_runs import chosen_scenes, history, kept_paper_row, run_case, scenes_parser, spread
 
 from cases import two_horizontal_cracks
 from rockfrac_fx.materials.vmib import VMIBParameters, crack_band_stretch
 
 SCENES = ("case1", "hydraulic")
-CASE1_MESHES = ((6, 10, 14), (8, 14, 20), (10, 18, 26))
-CASE1_ENERGIES = (150.0, 400.0)
+CASE1_MESHES = ((5, 9, 11), (8, 14, 20), (12, 21, 31))     # ny + nz even: the half-turn symmetry
+CASE1_ENERGIES = (400.0,)
 HYDRAULIC_ENERGIES = (300.0,)
 
 
@@ -55,6 +60,7 @@ def case1_row(nodes, energy: float | None, out: Path, wall: float) -> dict:
             "end": summary.get("end") or "exit 3", "steps": summary["steps"], "wall_s": wall,
             "peak": max(force, default=float("nan")),
             "first_damage_step": (summary.get("first_damage") or {}).get("step"),
+            "flaw_area": float(rows[0]["crack_area"]) if rows else float("nan"),     # cut by the flaws
             "peak_step": (summary.get("peak") or {}).get("step"),
             "stiffness": force[0] / abs(float(rows[0]["displacement"])) if rows else float("nan")}
 
@@ -119,28 +125,25 @@ def render(results: dict, docs: Path) -> None:
                          f"{', '.join(f'{1e-9 * k:.4g}' for k in stiffness)} GN/m, spreads "
                          f"{100 * spread(stiffness):.1f} %: the discretisation error before any softening.")
         lines.append("")
-    paper = ROOT / "bench" / "results" / "two_horizontal_cracks_paper.json"
-    lines += reading(results.get("case1", []), results.get("hydraulic", []),
-                     json.loads(paper.read_text()) if paper.exists() else None)
+    lines += reading(results.get("case1", []), results.get("hydraulic", []))
     (docs / "crack_band_peaks.md").write_text("\n".join(lines))
 
 
-def reading(case1: list[dict], hydraulic: list[dict], paper: dict | None) -> list[str]:
-    """What the rows say: case 1's peaks with each G_f against the paper law's, with the band's stretch
-    on each mesh; the paper law's case-1 peak against √h (`paper`: the case's run at its paper mesh,
-    bench/paper_cases.py, if there); and where the hydraulic peaks came."""
+def reading(case1: list[dict], hydraulic: list[dict]) -> list[str]:
+    """What the rows say: case 1's geometry on each mesh and its paper-law peaks against √h; its peaks
+    with each G_f against the paper law's, with the band's stretch on each mesh; and where the hydraulic
+    peaks came."""
     law = {tuple(r["nodes"]): r for r in case1 if r["fracture_energy"] is None}
     if not law:
         return []
-    points = [(r["h"], r["peak"]) for r in law.values()]
-    if paper is not None:
-        points.append((1.0 / (PAPER_NODES[2] - 1), paper["peak"]["force"]))
-    scaled = [force / math.sqrt(h) for h, force in points]
-    hs, forces = [h for h, _ in points], [force for _, force in points]
+    nodes = list(law)
+    scaled = [law[n]["peak"] / math.sqrt(law[n]["h"]) for n in nodes]
     root_h = CASE1_ROOT_H.format(
-        count=len(points), h_max=max(hs), h_min=min(hs), spread=100 * spread(forces),
+        count=len(nodes), spread=100 * spread(law[n]["peak"] for n in nodes),
         values=", ".join(f"{1e-3 * v:.0f}" for v in scaled), scaled_spread=100 * spread(scaled),
-        paper="" if paper is None else " (the last at the paper's mesh, bench/paper_cases.py)")
+        apart=" / ".join(f"{plane_distance(n):.3f}" for n in nodes),
+        areas=" / ".join(f"{law[n]['flaw_area']:.4g}" for n in nodes),
+        first=" / ".join(str(law[n].get("first_damage_step") or "—") for n in nodes))
     bands = [band_reading(energy, [r for r in case1 if r["fracture_energy"] == energy], law)
              for energy in sorted({r["fracture_energy"] for r in case1} - {None})]
     return ["## Reading", "", "- " + " ".join(root_h.split()), *bands, "- " + " ".join(CASE1_BAND.split()),
@@ -168,17 +171,20 @@ def hydraulic_steps(rows: list[dict]) -> str:
                      f"{r['peak_step']} / {r['first_growth_step']}" for r in rows)
 
 
-PAPER_NODES = two_horizontal_cracks.parser().get_default("nodes")     # case 1's paper mesh
+def plane_distance(nodes) -> float:
+    """The distance [m] of case 1's crack planes on this mesh with the case's default geometry."""
+    d = two_horizontal_cracks.parser().parse_args([])
+    lower, upper = two_horizontal_cracks.crack_planes(nodes, d.length, d.overlap, d.spacing)
+    return upper - lower
 
 CASE1_ROOT_H = """
-With the paper's law the peak force goes with the square root of the cell size: over {count} meshes,
-h = {h_max:.3g} to {h_min:.3g} m, the peaks spread {spread:.0f} %, but F_peak / √h = {values} kN/m^½
-spreads {scaled_spread:.1f} %{paper}. That is the signature of a strength criterion at a crack tip: the
-cell at a flaw's tip carries the mean of the tip's singular stress, K/√(2πr), over its size, so it
-reaches the bonds' strength at a stress intensity K ∝ σ_t √h, and the force, proportional to K, with it.
-The crack then runs (the cracks of this scene grow unstably under a rising K), so the peak is the
-initiation, and it falls without limit as h → 0: the paper's law has no mesh-converged peak here, and
-a band with a short tail past its onset leaves it so (below).
+Case 1's geometry on these meshes: the crack planes are {apart} m apart (0.1 m asked; the mid-layers
+nearest to it) and the flaws' cut area is {areas} m² (0.6 m² asked; the cut rule rounds the tips along y
+to the cells, docs/design.md §6). With the paper's law the peaks spread {spread:.0f} % over the {count}
+meshes (F_peak / √h = {values} kN/m^½, {scaled_spread:.0f} % apart). A crack tip's cell carries the mean of
+the tip's singular stress, K/√(2πr), over its size, so the paper's law, with no length scale, starts a
+crack at a force that falls like √h; where a tip lies within a cell and where on a node plane moves it
+as much (first damaged cells at steps {first}).
 """
 
 
@@ -189,9 +195,10 @@ the branch is the paper's. With a short tail (β near 1 on the coarse meshes) ea
 steps after the first cells at the flaw tips soften: the initiation, the √h above, whatever the stretch.
 With a long tail the tip cells keep their stress while their neighbours load: the first damage still
 comes at the paper law's initiation load, but the peak comes several load steps later and well above it
-(the steps above). The peak still falls with the cell size, and a longer tail does not close the gap
-(docs/design.md §3, "What a longer tail does not fix"). A row whose end says it was stopped by hand
-holds the highest force it reached: a lower bound of its peak.
+(the steps above). On meshes whose crack planes lay at other distances a longer tail did not close the
+gap between them; on these, which keep the distance, what is left moves with the rounding of the tips
+(docs/design.md §3, "What a longer tail does not fix", "It was the geometry"). A row whose end says it
+was stopped by hand holds the highest force it reached: a lower bound of its peak.
 """
 
 HYDRAULIC_READING = """
