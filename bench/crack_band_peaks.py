@@ -177,6 +177,7 @@ def plane_distance(nodes) -> float:
     lower, upper = two_horizontal_cracks.crack_planes(nodes, d.length, d.overlap, d.spacing)
     return upper - lower
 
+
 CASE1_ROOT_H = """
 Case 1's geometry on these meshes: the crack planes are {apart} m apart (0.1 m asked; the mid-layers
 nearest to it) and the flaws' cut area is {areas} m² (0.6 m² asked; the cut rule rounds the tips along y
