@@ -68,6 +68,14 @@ def history(out: Path) -> list[dict]:
         return [r for r in csv.DictReader(f) if r.get("wall_s")]
 
 
+def run_end(summary: dict) -> str:
+    """How a run ended: its summary's `end`, "stopped after step N" for a run stopped from outside (its
+    summary still `running`), "exit 3" for one the stepper stopped (no `end`)."""
+    if summary.get("running"):
+        return f"stopped after step {summary['steps']}"
+    return summary.get("end") or "exit 3"
+
+
 def scenes_parser(doc: str, scenes: tuple[str, ...]) -> argparse.ArgumentParser:
     """The command line of a benchmark that runs named scenes and renders docs from its results JSON:
     --docs, --results, --report (re-render only) and --scenes (the others' rows kept)."""

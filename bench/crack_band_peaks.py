@@ -33,7 +33,7 @@ from pathlib import Path
 
 import hydraulic_controls
 import numpy as np
-from case_runs import chosen_scenes, history, kept_paper_row, run_case, scenes_parser, spread
+from case_runs import chosen_scenes, history, kept_paper_row, run_case, run_end, scenes_parser, spread
 
 from cases import two_horizontal_cracks
 from rockfrac_fx.materials.vmib import VMIBParameters, crack_band_stretch
@@ -52,12 +52,13 @@ def measure_case1(nodes, energy: float | None, out: Path) -> dict:
 
 
 def case1_row(nodes, energy: float | None, out: Path, wall: float) -> dict:
-    """The row of case 1's run in `out` (its summary and history), `wall` [s] its wall time."""
+    """The row of case 1's run in `out` (its summary and history), `wall` [s] its wall time; a run stopped
+    from outside ends "stopped after step N" (`case_runs.run_end`)."""
     summary = json.loads((out / "summary.json").read_text())
     rows = history(out)
     force = [abs(float(r["force"])) for r in rows]
     return {"nodes": list(nodes), "h": 1.0 / (nodes[2] - 1), "fracture_energy": energy,
-            "end": summary.get("end") or "exit 3", "steps": summary["steps"], "wall_s": wall,
+            "end": run_end(summary), "steps": summary["steps"], "wall_s": wall,
             "peak": max(force, default=float("nan")),
             "first_damage_step": (summary.get("first_damage") or {}).get("step"),
             "flaw_area": float(rows[0]["crack_area"]) if rows else float("nan"),     # cut by the flaws

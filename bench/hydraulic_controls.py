@@ -20,7 +20,7 @@ import json
 import tempfile
 from pathlib import Path
 
-from case_runs import ROOT, history, run_case
+from case_runs import ROOT, history, run_case, run_end
 
 MESHES = [(8, 12, 8), (10, 16, 10), (12, 18, 12)]
 SCENE = ["--radius", "0.3", "--spacing", "0.3"]
@@ -56,11 +56,8 @@ def run_row(nodes: tuple[int, int, int], control: str, out: Path, wall: float) -
     grown = [r for r in rows if r["cut_cells"] > initial]
     before = [r for r in rows if r["cut_cells"] <= initial]
     peak = max(range(len(rows)), key=lambda i: rows[i]["pressure"], default=None)
-    end = summary.get("end") or "exit 3"
-    if summary.get("running"):
-        end = f"stopped after step {summary['steps']}"
     return {"nodes": list(nodes), "control": control, "completed": summary["completed"],
-            "end": end, "steps": summary["steps"], "wall_s": wall,
+            "end": run_end(summary), "steps": summary["steps"], "wall_s": wall,
             "peak_pressure": max((r["pressure"] for r in before), default=None),
             "path_peak_pressure": None if peak is None else rows[peak]["pressure"],
             "path_peak_step": None if peak is None else int(rows[peak]["step"]),

@@ -121,7 +121,7 @@ def main(argv: list[str]) -> int:
     whose mid-layers hold the planes."""
     args = parser().parse_args(argv)
     scene = build(args)
-    planes = crack_planes(args.nodes, args.length, args.overlap, args.spacing)
+    planes = [float(flaw.center[2]) for flaw in scene.epm.flaws]
     log0(scene.domain.comm, f"crack planes at z = {planes[0]:.4g}, {planes[1]:.4g} m: "
                             f"{planes[1] - planes[0]:.4g} m apart (--spacing {args.spacing:g}, on the "
                             "nearest mid-layers)")
