@@ -5,27 +5,40 @@ breakdown pressure.
     bin/fx python3 bench/crack_band_peaks.py --report bench/results/crack_band_peaks.json   # md only
     bin/fx python3 bench/crack_band_peaks.py --scenes hydraulic   # run one scene, keep the other's rows
 
-- Case 1 (cases/two_horizontal_cracks.py) on 5×9×11, 8×14×20 and 12×21×31 nodes, 2 ranks, displacement
-  control to just past the peak (`--end-force 0.9`: the run ends once the force has fallen to 90 % of
-  its peak, or stops, exit 3, where load control has no equilibrium past it): the peak force. The case
-  puts its crack planes on the mid-layers nearest to 0.1 m apart (summary.json `crack_planes_z`); these
-  meshes hold them 0.100 / 0.105 / 0.100 m apart. A refinement by 2 in z cannot keep them (a mid-layer
-  of a grid is a node plane of its halving): the meshes before 2026-12-17, 6×10×14 / 8×14×20 / 10×18×26,
-  held them 0.154 / 0.105 / 0.080 m apart, a different scene on each mesh.
-- The hydraulic fractures (cases/hydraulic_fractures.py, the scene and the dissipation control of
-  bench/hydraulic_controls.py: radius 0.3 m, 0.3 m apart, pressure steps of 0.25 MPa until a step
-  dissipates, then prescribed dissipation) on 8×12×8, 10×16×10 and 12×18×12 nodes, serially, and on
-  16×24×16 nodes on 2 ranks: the breakdown pressure, the highest of the path, and the initiation
-  pressure, the highest before the first growth beyond the flaws.
+- Case 1 (cases/two_horizontal_cracks.py) with flaws 0.375 m long overlapping by 0.25 m (CASE1_SCENE) on
+  5×9×11, 8×17×20 and 12×25×31 nodes, 2 ranks, displacement control to just past the peak
+  (`--end-force 0.9`: the run ends once the force has fallen to 90 % of its peak, or stops, exit 3,
+  where load control has no equilibrium past it): the peak force. These meshes keep the scene: the flaws'
+  tips (y = 0.25, 0.375, 0.625, 0.75 m) lie on node planes of all three (8, 16, 24 cells along y), so
+  the flaws cut 0.75 m² on each, and the crack planes, on the mid-layers nearest to 0.1 m apart
+  (summary.json `crack_planes_z`), are 0.100 / 0.105 / 0.100 m apart. A refinement by 2 in z cannot keep
+  them (a mid-layer of a grid is a node plane of its halving). The meshes before 2026-12-17 (6×10×14 /
+  8×14×20 / 10×18×26, the case's default flaws) held the planes 0.154 / 0.105 / 0.080 m apart and
+  rounded the tips differently on each: a different scene on each mesh.
+- The hydraulic fractures (cases/hydraulic_fractures.py with the dissipation control of
+  bench/hydraulic_controls.py, HYDRAULIC_CONTROL: pressure steps of 0.25 MPa, up to 15 MPa, until a step
+  dissipates, then prescribed dissipation, 120 steps in all) with discs of radius 0.3 m, 0.5 m apart
+  (HYDRAULIC_SCENE), on 10×16×10 nodes serially and on 14×22×14 and 18×28×18 on 2 ranks: the breakdown
+  pressure, the highest of the path, and the initiation pressure, the highest before the first growth
+  beyond the flaws. The fracture planes lie on mid-layers at y = 0.25, 0.75, 1.25 m on each of these
+  meshes (15, 21, 27 cell layers), so the spacing is the same on all three. 0.5 m apart is kept by every
+  odd multiple of 3 layers; 0.3 m apart (docs/hydraulic_controls.md) only by odd multiples of 5 (16, 26,
+  36 nodes along y), and the meshes before 2026-12-24 held it 0.273 / 0.300 / 0.265 / 0.326 m apart. With
+  rollers on the y faces, 0.5 m apart makes the scene a periodic row: while the three grow alike each
+  sits in a 0.5 m slab whose faces do not move along y.
+- Every run stops at BUDGET_S (BUDGETS_S per mesh) seconds; its row then ends "stopped after step N".
+  A peak marked ≥ is the highest load of a run that passed none (stopped, or at the end of its load
+  range, at its highest load): a lower bound.
 
-Each with the paper's law and with G_f (case 1: 400 J/m², hydraulic: 300 J/m²; each lets every mesh's
-cells dissipate it, docs/design.md §3: 150 J/m², the shorter tail the meshes before 2026-12-17 also ran,
-is refused on 5×9×11, whose 0.1 m cells are too thick for it). The spread is max/min − 1 over the
-meshes (for the hydraulic scene also over the finest three).
+Each with the paper's law and with G_f (case 1: 400 J/m², hydraulic: 300 and 400 J/m²; each lets every
+mesh's cells dissipate it, docs/design.md §3: 150 J/m², the shorter tail the meshes before 2026-12-17
+also ran, is refused on 5×9×11, whose 0.1 m cells are too thick for it). The spread is max/min − 1 over
+the meshes.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import tempfile
@@ -33,22 +46,33 @@ from pathlib import Path
 
 import hydraulic_controls
 import numpy as np
-from case_runs import chosen_scenes, history, kept_paper_row, run_case, run_end, scenes_parser, spread
+from case_runs import chosen_scenes, history, kept_paper_row, run_budgeted, run_end, scenes_parser, spread
 
 from cases import two_horizontal_cracks
 from rockfrac_fx.materials.vmib import VMIBParameters, crack_band_stretch
 
 SCENES = ("case1", "hydraulic")
-CASE1_MESHES = ((5, 9, 11), (8, 14, 20), (12, 21, 31))     # ny + nz even: the half-turn symmetry
+CASE1_SCENE = ["--length", "0.375", "--overlap", "0.25"]   # the tips on node planes of 8, 16, 24 cells
+CASE1_MESHES = ((5, 9, 11), (8, 17, 20), (12, 25, 31))
 CASE1_ENERGIES = (400.0,)
-HYDRAULIC_ENERGIES = (300.0,)
+HYDRAULIC_ENERGIES = (300.0, 400.0)
 
 
 def measure_case1(nodes, energy: float | None, out: Path) -> dict:
     extra = [] if energy is None else ["--fracture-energy", str(energy)]
-    argv = ["--nodes", *map(str, nodes), "--control", "displacement", "--end-force", "0.9", *extra]
-    _, wall = run_case("two_horizontal_cracks.py", argv, out, ranks=2, exit_codes=(0, 3))
+    argv = [*CASE1_SCENE, "--control", "displacement", "--end-force", "0.9", *extra]
+    wall = budgeted("two_horizontal_cracks.py", nodes, argv, out, ranks=2)
     return case1_row(nodes, energy, out, wall)
+
+
+def budgeted(script: str, nodes, argv: list[str], out: Path, ranks: int) -> float:
+    """Wall time [s] of `cases/<script>` on `nodes` with `argv` into `out`, stopped at its budget; an exit
+    code other than 0 or 3 (the stepper stopped at a limit point) raises."""
+    code, wall = run_budgeted(script, [*argv, "--nodes", *map(str, nodes)], out,
+                              BUDGETS_S.get(tuple(nodes), BUDGET_S), ranks=ranks)
+    if code not in (0, 3, None):
+        raise RuntimeError(f"cases/{script} {' '.join(argv)}: exit {code} (log: {out}.log)")
+    return wall
 
 
 def case1_row(nodes, energy: float | None, out: Path, wall: float) -> dict:
@@ -68,9 +92,9 @@ def case1_row(nodes, energy: float | None, out: Path, wall: float) -> dict:
 
 def measure_hydraulic(nodes, energy: float | None, out: Path) -> dict:
     extra = [] if energy is None else ["--fracture-energy", str(energy)]
-    row = hydraulic_controls.measure(nodes, [*hydraulic_controls.DISSIPATION, *extra], out,
-                                     ranks=HYDRAULIC_RANKS.get(tuple(nodes), 1))
-    return hydraulic_row(nodes, energy, row)
+    argv = [*HYDRAULIC_SCENE, *HYDRAULIC_CONTROL, *extra]
+    wall = budgeted("hydraulic_fractures.py", nodes, argv, out, ranks=HYDRAULIC_RANKS.get(tuple(nodes), 1))
+    return hydraulic_row(nodes, energy, hydraulic_controls.run_row(nodes, "dissipation", out, wall))
 
 
 def hydraulic_row(nodes, energy: float | None, row: dict) -> dict:
@@ -85,8 +109,14 @@ def finite(value: float | None) -> float:
     return float("nan") if value is None else value
 
 
-HYDRAULIC_MESHES = (*hydraulic_controls.MESHES, (16, 24, 16))
-HYDRAULIC_RANKS = {(16, 24, 16): 2}      # the finest on 2 ranks, the others serially
+HYDRAULIC_SCENE = ["--radius", "0.3", "--spacing", "0.5"]   # the planes on mid-layers of 9, 15, 21, 27 cells
+# hydraulic_controls.DISSIPATION's steps of 0.25 MPa to 15 MPa instead of 10: above every breakdown here
+HYDRAULIC_CONTROL = ["--control", "dissipation", "--steps", "60", "--pressure-step", "2.5e5",
+                     "--max-steps", str(hydraulic_controls.DISSIPATION_STEPS)]
+HYDRAULIC_MESHES = ((10, 16, 10), (14, 22, 14), (18, 28, 18))
+HYDRAULIC_RANKS = {(14, 22, 14): 2, (18, 28, 18): 2, (22, 34, 22): 2}      # the coarsest serially
+BUDGET_S = 900.0        # per run, BUDGETS_S per mesh
+BUDGETS_S = {(12, 25, 31): 1200.0, (18, 28, 18): 1800.0}
 MEASURES = {"case1": (measure_case1, CASE1_MESHES, CASE1_ENERGIES),
             "hydraulic": (measure_hydraulic, HYDRAULIC_MESHES, HYDRAULIC_ENERGIES)}
 
@@ -101,13 +131,15 @@ def render(results: dict, docs: Path) -> None:
     for scene, rows in results.items():
         title, label, scale = titles[scene]
         columns = [("peak", label)] + ([second[scene]] if scene in second else [])
+        first_key, first = FIRST[scene]
         lines += [f"## {title}", "", "| nodes | h [m] | G_f [J/m²] | steps | end | "
-                  + " | ".join(name for _, name in columns) + " |", "|---|---:|---:|---:|---|"
-                  + "---:|" * len(columns)]
+                  + " | ".join(name for _, name in columns) + f" | steps: {first} → the peak |",
+                  "|---|---:|---:|---:|---|" + "---:|" * len(columns) + "---|"]
         for r in rows:
             nodes, energy = "×".join(map(str, r["nodes"])), r["fracture_energy"] or "off"
             lines.append(f"| {nodes} | {r['h']:.3g} | {energy} | {r['steps']} | {r['end']} | "
-                         + " | ".join(f"{scale * r[key]:.4g}" for key, _ in columns) + " |")
+                         + " | ".join(f"{bound(r, name)}{scale * r[name]:.4g}" for name, _ in columns)
+                         + f" | {r.get(first_key) or '—'} → {r.get('peak_step') or '—'} |")
         for energy in sorted({r["fracture_energy"] for r in rows}, key=lambda e: e or 0.0):
             law = "paper's law" if energy is None else f"G_f = {energy:g} J/m²"
             chosen = [r for r in rows if r["fracture_energy"] == energy]
@@ -130,6 +162,13 @@ def render(results: dict, docs: Path) -> None:
     (docs / "crack_band_peaks.md").write_text("\n".join(lines))
 
 
+def bound(row: dict, key: str) -> str:
+    """"≥ " where `row`'s `key` is a lower bound: a run that reached the end of its load range, or was
+    stopped, with its highest load at its last step (no peak passed); else ""."""
+    ended = row["end"] == "load" or row["end"].startswith("stopped")
+    return "≥ " if key == "peak" and ended and row.get("peak_step") == row["steps"] else ""
+
+
 def reading(case1: list[dict], hydraulic: list[dict]) -> list[str]:
     """What the rows say: case 1's geometry on each mesh and its paper-law peaks against √h; its peaks
     with each G_f against the paper law's, with the band's stretch on each mesh; and where the hydraulic
@@ -139,68 +178,73 @@ def reading(case1: list[dict], hydraulic: list[dict]) -> list[str]:
         return []
     nodes = list(law)
     scaled = [law[n]["peak"] / math.sqrt(law[n]["h"]) for n in nodes]
+    d = case1_geometry()
     root_h = CASE1_ROOT_H.format(
-        count=len(nodes), spread=100 * spread(law[n]["peak"] for n in nodes),
+        spacing=d.spacing, area=2 * d.length * two_horizontal_cracks.L, count=len(nodes),
+        spread=100 * spread(law[n]["peak"] for n in nodes),
         values=", ".join(f"{1e-3 * v:.0f}" for v in scaled), scaled_spread=100 * spread(scaled),
         apart=" / ".join(f"{plane_distance(n):.3f}" for n in nodes),
         areas=" / ".join(f"{law[n]['flaw_area']:.4g}" for n in nodes),
         first=" / ".join(str(law[n].get("first_damage_step") or "—") for n in nodes))
-    bands = [band_reading(energy, [r for r in case1 if r["fracture_energy"] == energy], law)
-             for energy in sorted({r["fracture_energy"] for r in case1} - {None})]
+    bands = [band_reading(scene, energy, [r for r in rows if r["fracture_energy"] == energy], laws)
+             for scene, rows in (("case1", case1), ("hydraulic", hydraulic))
+             for laws in [{tuple(r["nodes"]): r for r in rows if r["fracture_energy"] is None}]
+             for energy in sorted({r["fracture_energy"] for r in rows} - {None})]
     return ["## Reading", "", "- " + " ".join(root_h.split()), *bands, "- " + " ".join(CASE1_BAND.split()),
-            "- " + " ".join(HYDRAULIC_READING.split()).format(steps=hydraulic_steps(hydraulic)), ""]
+            "- " + " ".join(HYDRAULIC_READING.split()), ""]
 
 
-def band_reading(energy: float, rows: list[dict], law: dict) -> str:
-    """Case 1 with this G_f: β of a band one cell thick per mesh, the peaks against the paper law's, and
-    the steps of the first damage and of the peak where the rows have them."""
+FIRST = {"case1": ("first_damage_step", "the first damaged cells"),
+         "hydraulic": ("first_growth_step", "the first growth beyond the flaws")}
+NAMES = {"case1": ("Case 1", "peak force"), "hydraulic": ("Hydraulic fractures", "breakdown pressure")}
+
+
+def band_reading(scene: str, energy: float, rows: list[dict], law: dict) -> str:
+    """A scene with this G_f: β of a band one cell thick per mesh and the peaks against the paper law's
+    on the same mesh."""
     p = VMIBParameters()
     betas = [float(crack_band_stretch(energy, np.array([r["h"]]), p.E, p.nu, p.eps_t, p.c, p.n)[0])
              for r in rows]
     against = [f"{100 * (r['peak'] / law[tuple(r['nodes'])]['peak'] - 1):+.1f} %" for r in rows
                if tuple(r["nodes"]) in law]
-    steps = [f"{r['first_damage_step']} → {r['peak_step']}" for r in rows if r.get("peak_step") is not None]
-    return (f"- Case 1, G_f = {energy:g} J/m²: the stretch past the onset of a band one cell thick is "
-            f"β = {' / '.join(f'{b:.3g}' for b in betas)} on the three meshes (coarse to fine); the peak "
-            f"force is the paper law's {' / '.join(against)}"
-            + (f"; first damaged cells → peak at steps {', '.join(steps)}" if steps else "") + ".")
+    name, peak = NAMES[scene]
+    return (f"- {name}, G_f = {energy:g} J/m²: the stretch past the onset of a band one cell thick is "
+            f"β = {' / '.join(f'{b:.3g}' for b in betas)} on the meshes (coarse to fine); the {peak} is "
+            f"the paper law's {' / '.join(against)}.")
 
 
-def hydraulic_steps(rows: list[dict]) -> str:
-    """Per hydraulic row: its mesh, law, and the steps of its peak and first growth."""
-    return "; ".join(f"{'×'.join(map(str, r['nodes']))} {'G_f' if r['fracture_energy'] else 'paper'}: "
-                     f"{r['peak_step']} / {r['first_growth_step']}" for r in rows)
+def case1_geometry() -> argparse.Namespace:
+    """Case 1's options with CASE1_SCENE (its flaws' length, overlap and spacing)."""
+    return two_horizontal_cracks.parser().parse_args(CASE1_SCENE)
 
 
 def plane_distance(nodes) -> float:
-    """The distance [m] of case 1's crack planes on this mesh with the case's default geometry."""
-    d = two_horizontal_cracks.parser().parse_args([])
+    """The distance [m] of case 1's crack planes on this mesh with CASE1_SCENE."""
+    d = case1_geometry()
     lower, upper = two_horizontal_cracks.crack_planes(nodes, d.length, d.overlap, d.spacing)
     return upper - lower
 
 
 CASE1_ROOT_H = """
-Case 1's geometry on these meshes: the crack planes are {apart} m apart (0.1 m asked; the mid-layers
-nearest to it) and the flaws' cut area is {areas} m² (0.6 m² asked; the cut rule rounds the tips along y
-to the cells, docs/design.md §6). With the paper's law the peaks spread {spread:.0f} % over the {count}
-meshes (F_peak / √h = {values} kN/m^½, {scaled_spread:.0f} % apart). A crack tip's cell carries the mean of
-the tip's singular stress, K/√(2πr), over its size, so the paper's law, with no length scale, starts a
-crack at a force that falls like √h; where a tip lies within a cell and where on a node plane moves it
-as much (first damaged cells at steps {first}).
+Case 1's geometry on these meshes: the crack planes are {apart} m apart ({spacing:g} m asked; the
+mid-layers nearest to it) and the flaws' cut area is {areas} m² ({area:g} m² asked; the cut rule rounds a
+tip within a cell to the cells, docs/design.md §6). With the paper's law the peaks spread {spread:.0f} %
+over the {count} meshes (F_peak / √h = {values} kN/m^½, {scaled_spread:.0f} % apart). A crack tip's cell
+carries the mean of the tip's singular stress, K/√(2πr), over its size, so the paper's law, with no
+length scale, starts a crack at a force that falls like √h; where a tip lies within a cell and where on a
+node plane moves it as much (first damaged cells at steps {first}).
 """
 
 
 CASE1_BAND = """
-How the band moves case 1's peak depends on how much stress its tail past the onset carries. The onset
-is at m = 4 on each bond's branch (the ray force down to 67 % of its peak, docs/design.md §3); before it
-the branch is the paper's. With a short tail (β near 1 on the coarse meshes) each peak comes a few load
-steps after the first cells at the flaw tips soften: the initiation, the √h above, whatever the stretch.
-With a long tail the tip cells keep their stress while their neighbours load: the first damage still
-comes at the paper law's initiation load, but the peak comes several load steps later and well above it
-(the steps above). On meshes whose crack planes lay at other distances a longer tail did not close the
-gap between them; on these, which keep the distance, what is left moves with the rounding of the tips
-(docs/design.md §3, "What a longer tail does not fix", "It was the geometry"). A row whose end says it
-was stopped by hand holds the highest force it reached: a lower bound of its peak.
+How the band moves a peak depends on how much stress its tail past the onset carries. The onset is at m =
+4 on each bond's branch (the ray force down to 67 % of its peak, docs/design.md §3); before it the branch
+is the paper's. With a short tail (β of a few) a peak comes a few load steps after the first cells at the
+flaw tips soften: the initiation, the √h above, whatever the stretch. With a long tail the tip cells keep
+their stress while their neighbours load: the first damage still comes at the paper law's initiation
+load, but the peak comes several load steps later and well above it (the tables' last column). On meshes
+that moved the crack planes and rounded the tips differently a longer tail did not close the gap between
+them (docs/design.md §3, "What a longer tail does not fix", "It was the geometry"); these keep both.
 """
 
 HYDRAULIC_READING = """
@@ -209,8 +253,8 @@ highest of the whole path, and the initiation pressure the highest before the fi
 flaws (at their rims). Where the peak comes after the first growth the fractures first grow stably under
 a rising pressure, and the energy a unit of crack area dissipates sets it (G_f with the band, the paper
 law's energy density times h without it); where it comes at the first growth it is an initiation, set
-by the rim cells' strength as case 1's peak. The steps of the peak and of the first growth: {steps}.
-A run stopped before its last step gives a lower bound of its breakdown.
+by the rim cells' strength as case 1's peak, and where β is small that is the paper law's rim strength
+carried a little further.
 """
 
 
