@@ -40,10 +40,10 @@ def numbers(out: Path) -> list[dict]:
     return [{k: v if k in TEXT else float(v) for k, v in row.items()} for row in history(out)]
 
 
-def measure(nodes: tuple[int, int, int], control: list[str], out: Path, ranks: int = 1) -> dict:
-    """Run the scene on `nodes` under `control` (its options) into `out` on `ranks` ranks: its row."""
+def measure(nodes: tuple[int, int, int], control: list[str], out: Path) -> dict:
+    """Run the scene on `nodes` under `control` (its options) into `out`, serially: its row."""
     _, wall = run_case("hydraulic_fractures.py", [*SCENE, "--nodes", *map(str, nodes), *control], out,
-                       ranks=ranks, exit_codes=(0, 3))
+                       exit_codes=(0, 3))
     return run_row(nodes, control[1], out, wall)
 
 

@@ -155,29 +155,33 @@ def test_phase_profile_accounts_for_the_stepping(monkeypatch, tmp_path):
     assert (tmp_path / "profile_phases.md").read_text().startswith("# Where the time")
 
 
+@pytest.mark.serial
 def test_crack_band_meshes_keep_their_scene(monkeypatch):
     """bench/crack_band_peaks.py compares peaks across meshes: each mesh must hold the same scene.
-    Case 1: the flaws' four tips, y = L/2 ± (length − overlap)/2 ± length/2 (the ends of the two flaws),
-    lie on node planes of every mesh (k / (ny − 1) for an integer k), and the crack planes are
-    the requested 0.1 m apart exactly where nz − 1 is an odd multiple of 10 (5×9×11, 12×25×31: the
-    centre a node plane, the planes half a cell off it at ± 1.5 and ± 0.5 layers). Hydraulic: the three
+    Case 1: the flaws' four tips, y = L/2 ± (length − overlap)/2 ± length/2 (the ends of the two flaws
+    as cases/two_horizontal_cracks.build places them), lie on node planes of every mesh (k / (ny − 1)
+    for an integer k), and the crack planes, the mid-layers nearest to z = 0.45 and 0.55 m, are 0.1 m
+    apart where nz − 1 is an odd multiple of 10 (the centre a node plane, the planes 1.5 layers off it)
+    and 2 / 19 m on 19 layers (the centre a mid-layer, the planes the next ones). Hydraulic: the three
     fracture planes are y = 0.25, 0.75, 1.25 m on every mesh (mid-layers of an odd multiple of 3 layers
-    over 1.5 m). Tolerance 1e-12: sums of a few binary fractions, round-off only."""
+    over 1.5 m), and nx + ny is even (the case's half-turn symmetry). Tolerance 1e-12: sums of a few
+    binary fractions, round-off only."""
     monkeypatch.syspath_prepend(str(REPO / "bench"))      # its sibling modules
     monkeypatch.syspath_prepend(str(REPO))                # cases/
     bench = _bench_module("crack_band_peaks")
     from cases import hydraulic_fractures, two_horizontal_cracks
 
     d = bench.case1_geometry()
-    half, shift = d.length / 2, d.length / 2 - d.overlap / 2
+    half, shift = d.length / 2, (d.length - d.overlap) / 2
     tips = np.array([two_horizontal_cracks.L / 2 + sign * shift + end * half
                      for sign in (-1, 1) for end in (-1, 1)])
+    distance = {11: 0.1, 20: 2 / 19, 31: 0.1}           # by nz
     for nodes in bench.CASE1_MESHES:
         layers = tips * (nodes[1] - 1)
         assert np.allclose(layers, np.round(layers), atol=1e-12, rtol=0), nodes
-    for nodes in (bench.CASE1_MESHES[0], bench.CASE1_MESHES[-1]):
-        assert bench.plane_distance(nodes) == pytest.approx(d.spacing, abs=1e-12)
-    scene = dict(zip(bench.HYDRAULIC_SCENE[::2], map(float, bench.HYDRAULIC_SCENE[1::2]), strict=True))
+        assert bench.plane_distance(nodes) == pytest.approx(distance[nodes[2]], abs=1e-12), nodes
+    h = hydraulic_fractures.parser().parse_args(bench.HYDRAULIC_SCENE)
     for nodes in bench.HYDRAULIC_MESHES:
-        planes = hydraulic_fractures.fracture_planes(nodes, scene["--radius"], scene["--spacing"])
+        planes = hydraulic_fractures.fracture_planes(nodes, h.radius, h.spacing)
         assert planes == pytest.approx([0.25, 0.75, 1.25], abs=1e-12), nodes
+        assert (nodes[0] + nodes[1]) % 2 == 0, nodes
