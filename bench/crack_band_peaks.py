@@ -288,7 +288,7 @@ def main() -> None:
         return
     scenes = chosen_scenes(p, args, SCENES)
     results = json.loads(saved.read_text()) if saved.exists() else {}
-    for scene in set(results) - set(scenes):      # rows of another scene, or of these before they changed
+    for scene in set(results) - set(scenes):      # the others' rows, where measured on today's scene
         results[scene] = [r for r in results[scene] if r.get("scene") == SCENE_OPTIONS[scene]]
     with tempfile.TemporaryDirectory() as tmp:
         for scene in scenes:
