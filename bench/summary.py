@@ -16,12 +16,13 @@ the solves alternated over REPEATS rounds, medians (`measure_step`):
   over the same step with it set up at every Newton iteration (`--pc-lag 1`), CPU times, one rank.
 
 Read from the other benchmarks' results: `jacobian_ns_per_cell_direction` (bench/vmib_assembly.py,
-the default rule, the default assembly). `paper_case_wall_s` and `hydraulic_paper_wall_s` hold what is
-known of whole runs at the paper's mesh: none has been run to its end on this machine, so each is
-marked `extrapolated: true` with its basis: for each displacement-driven case its run of
-bench/paper_cases.py where there is one (its rate extrapolated to its end), for case 1 without one
-the pre-peak cost per step times the paper's step count (a lower bound: the post-peak path takes more
-steps, docs/path_following.md); for the hydraulic case bench/hydraulic_paper.py's run.
+the default rule, the default assembly). `paper_case_wall_s` holds what is known of the
+displacement-driven cases' whole runs at the paper's mesh, each with `extrapolated` and its basis: its
+run of bench/paper_cases.py where there is one (the time it took if it ended, else its rate
+extrapolated to its end, else the time it ran as a lower bound), for case 1 without one the pre-peak
+cost per step times the paper's step count (a lower bound: the post-peak path takes more steps,
+docs/path_following.md). `hydraulic_paper_wall_s` is the time of the paper's 142 steps in
+bench/hydraulic_paper.py's runs (`hydraulic_paper`).
 """
 
 from __future__ import annotations
@@ -108,9 +109,6 @@ def run_measure(ranks: int) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-HYDRAULIC_PAPER_STEPS = 142     # the paper's
-
-
 def paper_cases() -> dict:
     """`paper_case_wall_s` of every case with a bench/results/<case>_paper.json (bench/paper_cases.py):
     the run's wall time if it ended, else its extrapolation, else the time it ran (a lower bound)."""
@@ -140,19 +138,34 @@ def paper_cases() -> dict:
 
 
 def hydraulic_paper() -> dict | None:
-    """`hydraulic_paper_wall_s` from bench/results/hydraulic_paper.json (bench/hydraulic_paper.py), or
-    None where it has not been run: the run's wall time if it completed, else an extrapolated lower
-    bound, its pre-growth cost per step × the paper's 142 steps."""
-    path = RESULTS / "hydraulic_paper.json"
-    if not path.exists():
-        return None
-    run = json.loads(path.read_text())
-    if run["completed"]:
-        return {"wall_s": run["wall_s"], "extrapolated": False, "basis": "the whole run, 2 ranks"}
-    return {"wall_s": run["pre_growth_s_per_step"] * HYDRAULIC_PAPER_STEPS, "extrapolated": True,
-            "basis": f"lower bound: the run's mean step before the first growth × {HYDRAULIC_PAPER_STEPS} "
-                     f"steps; the run reached step {run['steps']} of them in {run['wall_s']:.0f} s, past "
-                     "its first growth (volume control, 2 ranks)"}
+    """`hydraulic_paper_wall_s` from bench/hydraulic_paper.py's runs (their histories kept in
+    bench/results/hydraulic_paper*/), or None where neither has been run. Dissipation control's run
+    first, the one that follows the breakdown (docs/hydraulic_paper.md), then volume control's: a run
+    that completed gives its wall time; one that took the paper's PAPER_STEPS steps the time of its
+    first that many (measured, but past the breakdown a step is not the paper's 75 kPa step); else an
+    extrapolated lower bound, its mean step before the first growth × PAPER_STEPS."""
+    from case_runs import history
+    from hydraulic_paper import PAPER_STEPS, paper_steps_wall
+
+    for suffix, control in (("_dissipation", "dissipation"), ("", "volume")):
+        path = RESULTS / f"hydraulic_paper{suffix}.json"
+        if not path.exists():
+            continue
+        run = json.loads(path.read_text())
+        if run["completed"]:
+            return {"wall_s": run["wall_s"], "extrapolated": False,
+                    "basis": f"the whole run, {control} control, 2 ranks"}
+        wall = paper_steps_wall(history(RESULTS / f"hydraulic_paper{suffix}"))
+        if wall is not None:
+            return {"wall_s": wall, "extrapolated": False,
+                    "basis": f"the first {PAPER_STEPS} steps of the run under {control} control (2 ranks; "
+                             f"it took {run['steps']} in its budget); past the breakdown its steps "
+                             "prescribe dissipated energy, not the paper's pressure steps"}
+        return {"wall_s": run["pre_growth_s_per_step"] * PAPER_STEPS, "extrapolated": True,
+                "basis": f"lower bound: the run's mean step before the first growth × {PAPER_STEPS} "
+                         f"steps; the run reached step {run['steps']} of them in {run['wall_s']:.0f} s, "
+                         f"past its first growth ({control} control, 2 ranks)"}
+    return None
 
 
 def main() -> None:

@@ -1,7 +1,7 @@
 """Smoke tests of the sphere-rule and VMIB-assembly benchmarks (`bench/sphere_rules.py --quick` and
 `bench/vmib_assembly.py --quick` into a temporary directory), and the extrapolation of the paper-size
-runs (`bench/paper_cases.py`) on a synthetic history, and the scenes of `bench/crack_band_peaks.py`'s
-meshes.
+runs (`bench/paper_cases.py`) and the hydraulic paper runs' comparison on synthetic histories, and the
+scenes of `bench/crack_band_peaks.py`'s meshes.
 
 Serial only (it times assemblies; the assembly bench compiles forms with a fresh JIT cache); ~15-30 s
 once the point laws of its three small rules are in the JIT cache.
@@ -185,3 +185,48 @@ def test_crack_band_meshes_keep_their_scene(monkeypatch):
         planes = hydraulic_fractures.fracture_planes(nodes, h.radius, h.spacing)
         assert planes == pytest.approx([0.25, 0.75, 1.25], abs=1e-12), nodes
         assert (nodes[0] + nodes[1]) % 2 == 0, nodes
+
+
+def _hydraulic_run(directory: Path, walls: list[float], completed: bool = False) -> None:
+    """A synthetic bench/hydraulic_paper.py run in `directory` (its kept history) and its results JSON
+    beside it: step k at pressure k kPa, 0.1 k cm³, 903 + k cut cells, each outer fracture 0.07 m²."""
+    directory.mkdir(parents=True)
+    columns = ("step", "wall_s", "pressure", "volume_total", "cut_cells", "area_lower", "area_upper")
+    lines = [",".join(columns)] + [f"{k},{w},{1e3 * k},{1e-7 * k},{903 + k},0.07,0.07"
+                                   for k, w in enumerate(walls, start=1)]
+    (directory / "history.csv").write_text("\n".join(lines) + "\n")
+    (directory.parent / f"{directory.name}.json").write_text(json.dumps(
+        {"steps": len(walls), "completed": completed, "wall_s": sum(walls), "pre_growth_s_per_step": 2.5}))
+
+
+@pytest.mark.serial
+def test_hydraulic_paper_times_the_papers_steps(monkeypatch, tmp_path):
+    """bench/hydraulic_paper.py's comparison and summary.py's `hydraulic_paper_wall_s` on synthetic
+    runs. Dissipation control: 160 steps whose walls cycle 2, 3, 1 s (step k: 1 + k mod 3), so its
+    first 142 steps take 47 × 6 + 2 = 284 s and all 160 take 53 × 6 + 2 = 320 s; volume control:
+    40 steps of 5 s. The summary takes dissipation control's first 142 steps, measured (not
+    extrapolated); without that run, volume control's 40 steps give the lower bound 2.5 s (its mean
+    pre-growth step) × 142 = 355 s. By 150 s of stepping dissipation control has done step 75 (25 × 6 =
+    150 s: a step done at the checkpoint counts) and volume control step 30; each run's stop row is its
+    last step. Exact: sums of small integers."""
+    monkeypatch.syspath_prepend(str(REPO / "bench"))
+    paper = _bench_module("hydraulic_paper")
+    summary = _bench_module("summary")
+    monkeypatch.setattr(paper, "RESULTS", tmp_path)
+    monkeypatch.setattr(summary, "RESULTS", tmp_path)
+    _hydraulic_run(tmp_path / "hydraulic_paper_dissipation", [1.0 + k % 3 for k in range(1, 161)])
+    _hydraulic_run(tmp_path / "hydraulic_paper", [5.0] * 40)
+    paper.compare(tmp_path)
+    text = (tmp_path / "hydraulic_paper.md").read_text()
+    assert "| 150 | dissipation | 75 |" in text and "| 150 | volume | 30 |" in text
+    assert "| 320 (its stop) | dissipation | 160 |" in text and "| 200 (its stop) | volume | 40 |" in text
+    assert "| 600 | volume | — (stopped before) |" in text
+    assert "dissipation control: the paper's 142 steps in 284 s" in text
+    assert "volume control: 40 of the paper's 142 steps in 200 s" in text
+    known = summary.hydraulic_paper()
+    assert known["wall_s"] == 284.0 and known["extrapolated"] is False
+    assert "dissipation control" in known["basis"]
+    (tmp_path / "hydraulic_paper_dissipation.json").unlink()
+    known = summary.hydraulic_paper()
+    assert known["wall_s"] == 2.5 * 142 and known["extrapolated"] is True
+    assert "volume control" in known["basis"]
