@@ -74,6 +74,7 @@ bench: env
 	$(FX) python3 bench/hydraulic_paper.py --budget 900
 	$(FX) python3 bench/paper_cases.py
 	$(FX) python3 bench/cylinder_meshes.py
+	$(FX) python3 bench/event_knobs.py
 	$(FX) python3 bench/linear_solvers.py
 	$(FX) python3 bench/mumps_options.py
 	$(FX) python3 bench/pc_lag.py

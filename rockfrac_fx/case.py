@@ -70,7 +70,7 @@ END_FORCE = 0.01     # the default of --end-force
 def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation", end_force: float = END_FORCE,
                        events: bool = False) -> None:
     """`--control` and `--end-force` of a displacement-driven case (read by cli.stepper_options); with
-    `events` (a damage case) also `--event-group` (read by `damage_law`)."""
+    `events` (a damage case) also `--event-group` and `--damage-change-tol` (read by `damage_law`)."""
     checked(p, "--control", default=control, check=lambda v: check_choice("control", v, CONTROLS),
             help="how the steps follow the load path: displacement (each step adds 1/steps of the "
                  "imposed displacement; past a snap-back it can only cut back, break cells explicitly or "
@@ -85,6 +85,11 @@ def add_path_arguments(p: argparse.ArgumentParser, control: str = "dissipation",
                 help="event control: the cells whose onsets lie within this relative load of the next "
                      "one start with it, in [0, 1]; larger: fewer steps, onsets less exact "
                      "(docs/design.md §8)")
+        checked(p, "--damage-change-tol", type=float, default=Damage.CHANGE_TOL,
+                check=lambda v: check_finite_range("damage-change-tol", v, low=0.0, high=1.0, low_open=True),
+                help="a commit that raises a cell's damage by more than this re-solves the same load, in "
+                     "(0, 1]; larger: fewer re-solves per step, the damage of a step less consistent with "
+                     "its strain (docs/design.md §8)")
 
 
 def add_end_force_argument(p: argparse.ArgumentParser, default: float | None, load: str, full: str) -> None:
@@ -168,9 +173,10 @@ def vmib_law(args: argparse.Namespace, params: VMIBParameters | None = None) -> 
 
 def damage_law(domain, args: argparse.Namespace, **uniform) -> Damage:
     """The damage law of a case: `uniform` parameters over the defaults, the Weibull fields of
-    `add_weibull_arguments` (`damage_parameters`), --max-new-broken and --event-group."""
+    `add_weibull_arguments` (`damage_parameters`), --max-new-broken, --event-group and
+    --damage-change-tol."""
     return Damage(damage_parameters(domain, args, **uniform), max_new_damaged=args.max_new_broken,
-                  event_group=args.event_group)
+                  change_tol=args.damage_change_tol, event_group=args.event_group)
 
 
 def contact(args: argparse.Namespace) -> ContactParameters:

@@ -296,6 +296,17 @@ def _polygon_area(p: np.ndarray) -> float:
                            for i in range(1, len(p) - 1)))
 
 
+def test_cylinder_passes_its_event_knobs_to_the_law(comm, tmp_path):
+    """--event-group and --damage-change-tol reach the damage law the scene runs (the defaults when
+    unset)."""
+    out = ["--out", str(tmp_path / "unused")]
+    law = cylinder.build(cylinder.parser().parse_args(CYLINDER_MESH + out), comm).law
+    assert (law.event_group, law.change_tol) == (law.EVENT_GROUP, law.CHANGE_TOL)
+    argv = CYLINDER_MESH + ["--event-group", "0.2", "--damage-change-tol", "0.5"] + out
+    law = cylinder.build(cylinder.parser().parse_args(argv), comm).law
+    assert (law.event_group, law.change_tol) == (0.2, 0.5)
+
+
 # ---------------------------------------------------------------------------------------- bad input
 
 @pytest.mark.parametrize(("module", "argv", "names"), [
@@ -303,6 +314,7 @@ def _polygon_area(p: np.ndarray) -> float:
     (cylinder, ["--weibull-E", "nan"], ["weibull-E = nan"]),
     (cylinder, ["--mesh-size", "0.001"], ["mesh-size = 0.001", "[0.02, 0.5]"]),
     (cylinder, ["--event-group", "2"], ["event-group = 2", "[0, 1]"]),
+    (cylinder, ["--damage-change-tol", "0"], ["damage-change-tol = 0", "(0, 1]"]),
     (cylinder, ["--increment", "-1e-3"], ["increment = -0.001", "(0, 1]"]),
     (cylinder, ["--platens", "glued"], ["platens = 'glued'", "rollers, clamped"]),
     (cylinder, ["--seed-E", "-1"], ["seed-E = -1"]),

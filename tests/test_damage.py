@@ -284,6 +284,28 @@ def test_damage_never_decreases_on_load_unload(comm):
             assert abs(reaction) <= 1e-9 * peak
 
 
+@pytest.mark.parametrize("change_tol", [Damage.CHANGE_TOL, 1.0])
+def test_change_tolerance_decides_the_re_solves(comm, change_tol):
+    """The heterogeneous box of the test above, loaded in tension to its mean onset strain in 10 steps:
+    with the default change tolerance the damage of cells already damaged rises in the commit after
+    a solve, and some step re-solves its load; with change_tol = 1 no commit counts a change (D lies
+    in [0, 1], so no rise exceeds 1) and no step re-solves, while the damage still rises (it is applied,
+    only not re-solved)."""
+    domain = box_mesh(comm, LENGTHS, (3, 3, 4))
+    law = Damage(params(sigma_t=weibull_field(domain, SIGMA_T, 3.0, seed=11), tension_onset="stress"),
+                 change_tol=change_tol)
+    scene = Scene(domain, law, rollers(), [Displacement(Face("zmax"), 2, SIGMA_T / E * LENGTHS[2])],
+                  solver_options=SolverOptions(atol=1e-12 * SIGMA_C))
+    report = LoadStepper(scene, fixed_steps(10)).run()
+    assert report.completed
+    passes = [r.post_step_passes for r in report.records]
+    assert comm.allreduce(int(np.count_nonzero(owned_damage(law))), op=MPI.SUM) > 0
+    if change_tol == 1.0:
+        assert passes == [0] * 10
+    else:
+        assert max(passes) > 0
+
+
 def test_full_damage_still_solves(comm):
     """D = D_max in every cell: Newton converges and the reaction is (1 − D_max) × the elastic one
     (homogeneous, exact: 1e-10 relative)."""

@@ -239,10 +239,11 @@ class Damage:
     """
 
     name = "damage"
+    CHANGE_TOL = 1e-6
     EVENT_GROUP = 1e-2
 
     def __init__(self, params: DamageParameters | None = None, max_new_damaged: int | None = None,
-                 change_tol: float = 1e-6, event_group: float = EVENT_GROUP):
+                 change_tol: float = CHANGE_TOL, event_group: float = EVENT_GROUP):
         self.params = params or DamageParameters()
         self.params.check()
         if max_new_damaged is not None:
