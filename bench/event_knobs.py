@@ -72,7 +72,7 @@ def render(results: dict, docs: Path) -> None:
             f"| {r['event_group']:g} | {r['change_tol']:g} | {r['end']} | {r['steps']} | "
             f"{r['stepping_s']:.0f} ({r['stepping_s'] / base['stepping_s']:.2f}) | "
             f"{r['passes_per_step']:.2f} | {r['newton_per_step']:.2f} | {1e-6 * r['peak_force']:.3f} "
-            f"({100 * (r['peak_force'] / base['peak_force'] - 1):+.2f} %) | {r['cut_final']} | {dip} |")
+            f"({100 * (r['peak_force'] / base['peak_force'] - 1):+.2g} %) | {r['cut_final']} | {dip} |")
     lines += ["", "What the knobs mean and how to choose them: docs/design.md §8 (\"Event control\").", ""]
     (docs / "event_knobs.md").write_text("\n".join(lines))
 

@@ -122,7 +122,7 @@ def paper_cases() -> dict:
         run = json.loads(path.read_text())
         if run["end"] == "separated" or run["completed"]:
             known[run["case"]] = {"wall_s": run["wall_s"], "extrapolated": False,
-                                  "basis": "the whole run, 2 ranks"}
+                                  "basis": "the whole run (the sum of its steps' wall times), 2 ranks"}
         elif run["extrapolation"] is not None:
             e = run["extrapolation"]
             known[run["case"]] = {
