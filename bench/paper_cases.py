@@ -13,7 +13,7 @@ and docs/case_<case>_paper.png: |reaction| against |displacement| with the first
 first growth and the peak marked (and the paper's own milestones where its text gives them), beside
 the crack surface coloured by the step that cut each section (the flaws grey); where the run wrote
 the section the paper shows (the prism's `section_y.png`, at its end) it is copied to
-docs/case_<case>_paper_section.png.
+docs/case_<case>_paper_section.png (and an earlier run's copy removed where it did not).
 
 A run that has not ended gets an extrapolation of its steps and wall time, marked as such, at its
 rate over its last 100 steps (fewer if it has fewer, and none before its peak if it is past it: a
@@ -169,10 +169,12 @@ def analyse(name: str, out: Path, docs: Path) -> dict:
         "extrapolation": None if summary.get("end") == "separated" or summary.get("completed") else
         extrapolate(case, num, grown, peak, summary["parameters"].get("end_force", 0.01)),
     }
-    section = summary.get("section_figure")
+    section, kept = summary.get("section_figure"), docs / f"case_{name}_paper_section.png"
     if section is not None and (out / section).exists():     # written by a run that ended by itself
-        shutil.copy(out / section, docs / f"case_{name}_paper_section.png")
-        result["section_figure"] = f"docs/case_{name}_paper_section.png"
+        shutil.copy(out / section, kept)
+        result["section_figure"] = f"docs/{kept.name}"
+    else:
+        kept.unlink(missing_ok=True)      # an earlier run's section is not this run's
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{name}_paper.json").write_text(json.dumps(result, indent=1))
     keep_run_files(out, RESULTS / f"{name}_paper")
