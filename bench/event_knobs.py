@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from case_runs import ROOT, history, run_budgeted, run_end
+from case_runs import ROOT, history, run_budgeted
 from fault_plane import CASE, MOHR_COULOMB_DIP, analyse
 
 MESH_SIZE = 0.15
@@ -44,11 +44,10 @@ def measure(group: float, tol: float, out: Path, budget: float) -> dict:
     code, wall = run_budgeted(CASE, args, out, budget)
     r = analyse(out, MESH_SIZE, {"exit": code, "wall_s": wall})
     rows = history(out)
-    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
     column = {k: np.array([float(row[k]) for row in rows]) for k in
               ("wall_s", "post_step_passes", "newton_iterations")}
-    return {"event_group": group, "change_tol": tol, "end": run_end(summary),
-            "steps": len(rows), "stepping_s": float(column["wall_s"].sum()),
+    return {"event_group": group, "change_tol": tol, "end": r["end"], "steps": r["steps"],
+            "stepping_s": float(column["wall_s"].sum()),
             "passes_per_step": float(column["post_step_passes"].mean()),
             "newton_per_step": float(column["newton_iterations"].mean()),
             "peak_force": r["peak_force"], "cut_final": r["cut_final"],
