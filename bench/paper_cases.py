@@ -6,7 +6,8 @@ its cost per step, its milestones beside the paper's, and its crack in the paper
     bin/fx python3 bench/paper_cases.py --case elliptical_crack --analyse D/elliptical_crack
 
 Each run is `cases/<case>.py --checkpoint-every 10` with the case's defaults (the paper's mesh, its step
-count and increment, dissipation or event control once cells soften), into --runs-dir/<case>, stopped
+count and increment, dissipation or event control once cells soften) and the options `CASES` adds
+(the inclined cracks: `--eps-b-transition 0.1`), into --runs-dir/<case>, stopped
 at the budget; a stopped run resumes with `--restart` on its directory. The analysis of a case writes
 bench/results/<case>_paper.json (the run's history and summary copied to bench/results/<case>_paper/)
 and docs/case_<case>_paper.png: |reaction| against |displacement| with the first damaged cell, the
@@ -46,19 +47,22 @@ SEPARATION, FULL_LOAD = "separation", "full load"
 
 @dataclass(frozen=True)
 class PaperCase:
-    """What the analysis of one case needs: how its run ends (SEPARATION: a crack across `section` m²;
-    FULL_LOAD: λ = 1), the view of its crack panel (elev, azim), and the paper's milestones its text
-    gives, (label, top displacement [m])."""
+    """What the run and the analysis of one case need: how its run ends (SEPARATION: a crack across
+    `section` m²; FULL_LOAD: λ = 1), the view of its crack panel (elev, azim), the paper's milestones
+    its text gives, (label, top displacement [m]), and the options its run adds to the case's defaults
+    (each with the reason in the case's docs)."""
 
     end: str
     view: tuple[float, float]
     section: float = 0.0
     paper: tuple[tuple[str, float], ...] = ()
+    options: tuple[str, ...] = ()
 
 
 CASES = {
     "two_horizontal_cracks": PaperCase(SEPARATION, (20, -60), section=1.0),
-    "two_inclined_cracks": PaperCase(FULL_LOAD, (0, -90)),
+    # the paper's ε_b switch stalls Newton at step 231 (docs/case_two_inclined_cracks.md, "Paper size")
+    "two_inclined_cracks": PaperCase(FULL_LOAD, (0, -90), options=("--eps-b-transition", "0.1")),
     "elliptical_crack": PaperCase(FULL_LOAD, (15, -60)),
     "prism_circular_crack": PaperCase(FULL_LOAD, (0, -90)),
     "heterogeneous_cylinder": PaperCase(FULL_LOAD, (15, -60),
@@ -191,7 +195,8 @@ def analyse(name: str, out: Path, docs: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    jobs = {name: (f"{name}.py", RUN_ARGS, functools.partial(analyse, name)) for name in CASES}
+    jobs = {name: (f"{name}.py", RUN_ARGS + list(case.options), functools.partial(analyse, name))
+            for name, case in CASES.items()}
     return paper_runs.main(argv, __doc__, jobs, ROOT / "results" / "paper_cases")
 
 

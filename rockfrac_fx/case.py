@@ -32,6 +32,7 @@ from rockfrac_fx.materials.vmib import (
     BAND_ONSET,
     DEFAULT_ASSEMBLY,
     MAX_BAND_ONSET,
+    MAX_TRANSITION,
     VMIB,
     VMIBParameters,
     separation_energy,
@@ -122,7 +123,7 @@ def add_vmib_arguments(p: Parser, paper_band: float) -> None:
     """`--cut-integrity` (when a VMIB cell becomes crack), `--fracture-energy` (the crack band: a
     number [J/m²], or `paper`: the energy per unit crack area the paper's law dissipates in a band one
     cell of the paper's mesh wide, `paper_band` [m] across the expected crack), `--band-onset` and
-    `--vmib-assembly`.
+    `--vmib-assembly` and `--eps-b-transition`.
     The law checks them (VMIB, built by `vmib_law` once the command line is parsed, before any mesh)."""
     p.add_argument("--cut-integrity", type=float, default=0.01,
                    help="cut a VMIB cell once its worst bond's integrity falls to this, in (0, 1): 0.01 "
@@ -136,6 +137,11 @@ def add_vmib_arguments(p: Parser, paper_band: float) -> None:
                         f"mesh ({paper_band:.4g} m across the crack); default: off, the paper's law")
     add_band_onset_argument(p)
     add_assembly_argument(p)
+    p.add_argument("--eps-b-transition", type=float, default=VMIBParameters.eps_b_transition,
+                   help="width, in units of eps_t, of the compressive bond strain over which a bond's "
+                        f"strain scale passes from eps_t to eps_c, in [0, {MAX_TRANSITION:g}]; default 0: "
+                        "the paper's switch at eps_n = 0, where a sheared bond's integrity jumps and Newton "
+                        "can stall (docs/design.md §3)")
 
     def resolve(args: argparse.Namespace) -> None:
         if args.fracture_energy == PAPER:
@@ -165,8 +171,10 @@ def add_assembly_argument(p: argparse.ArgumentParser) -> None:
 
 def vmib_law(args: argparse.Namespace, params: VMIBParameters | None = None) -> VMIB:
     """The VMIB law of a case: `params` (default: the paper's Table 1 rock) with the options --rule,
-    --max-new-broken, --cut-integrity, --fracture-energy, --band-onset and --vmib-assembly."""
-    return VMIB(params or VMIBParameters(), get_rule(args.rule), max_new_broken=args.max_new_broken,
+    --max-new-broken, --cut-integrity, --fracture-energy, --band-onset, --vmib-assembly and
+    --eps-b-transition (which replaces the one of `params`)."""
+    params = replace(params or VMIBParameters(), eps_b_transition=args.eps_b_transition)
+    return VMIB(params, get_rule(args.rule), max_new_broken=args.max_new_broken,
                 cut_integrity=args.cut_integrity, fracture_energy=args.fracture_energy,
                 band_onset=args.band_onset, assembly=args.vmib_assembly)
 

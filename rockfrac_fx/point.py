@@ -129,11 +129,12 @@ def vmib_point(params: vmib.VMIBParameters, rule_name: str, irreversible: bool =
         stretch = beta
 
     def stress(eps, state, **p):
-        return vmib.stress(eps, rule, **p, history=state, linear=linear, stretch=stretch, onset=band_onset)
+        return vmib.stress(eps, rule, **p, history=state, linear=linear, stretch=stretch, onset=band_onset,
+                           transition=params.eps_b_transition)
 
     def update(eps, state, **p):
         current = vmib.history_measures(eps, rule, p["eps_t"], p["eps_c"], p["c"], p["n"], stretch,
-                                        band_onset)
+                                        band_onset, params.eps_b_transition)
         return ufl.as_vector([ufl.max_value(current[i], state[i]) for i in range(rule.num_directions)])
 
     if not irreversible or linear:
@@ -159,7 +160,8 @@ def damage_point(params: damage.DamageParameters) -> PointLaw:
 MODELS: dict[str, Callable[[argparse.Namespace], PointLaw]] = {
     "vmib": lambda a: vmib_point(
         vmib.VMIBParameters(E=a.E, nu=a.nu, eps_t=a.eps_t, eps_c=a.eps_c, c=a.c, n=a.n, f_min=a.f_min,
-                            allow_high_poisson=a.allow_high_poisson), a.rule, not a.reversible,
+                            eps_b_transition=a.eps_b_transition, allow_high_poisson=a.allow_high_poisson),
+        a.rule, not a.reversible,
         fracture_energy=a.fracture_energy, element_size=a.element_size, band_onset=a.band_onset),
     "damage": lambda a: damage_point(damage.DamageParameters(
         E=a.E, nu=a.nu, sigma_t=a.sigma_t, sigma_c=a.sigma_c, phi=a.phi, lam=a.lam, D_max=a.d_max,
@@ -280,6 +282,9 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("--c", type=float, default=d.c, help="shape coefficient c of f")
     v.add_argument("--n", type=float, default=d.n, help="shape exponent n of f (>= 1)")
     v.add_argument("--f-min", type=float, default=d.f_min, help="residual bond integrity in [0, 0.1]")
+    v.add_argument("--eps-b-transition", type=float, default=d.eps_b_transition,
+                   help="width [eps_t] of the compressive eps_n over which a bond's strain scale passes "
+                        f"from eps_t to eps_c, in [0, {vmib.MAX_TRANSITION:g}] (0: the paper's switch)")
     v.add_argument("--allow-high-poisson", action="store_true", help="accept nu >= 0.25 (r <= 0)")
     v.add_argument("--reversible", action="store_true", help="no bond history (bonds heal on unloading)")
     v.add_argument("--fracture-energy", type=float, default=None,
@@ -322,7 +327,7 @@ def check_arguments(args: argparse.Namespace) -> None:
     # E and ν are checked in the range of the model that runs; the other model's check uses its defaults
     mine = {"E": args.E, "nu": args.nu}
     vmib.VMIBParameters(**(mine if args.model == "vmib" else {}), eps_t=args.eps_t, eps_c=args.eps_c,
-                        c=args.c, n=args.n, f_min=args.f_min,
+                        c=args.c, n=args.n, f_min=args.f_min, eps_b_transition=args.eps_b_transition,
                         allow_high_poisson=args.allow_high_poisson).check()
     damage.DamageParameters(**(mine if args.model == "damage" else {}), sigma_t=args.sigma_t,
                             sigma_c=args.sigma_c, phi=args.phi, lam=args.lam, D_max=args.d_max,

@@ -11,7 +11,10 @@ Paper eqs. (1)-(3), in the form of docs/design.md §3. For a bond direction ξ a
     σ   = Σ_i w_i f_i [k ε_n ξ⊗ξ + r sym(ξ⊗γ)]        fixed sphere rule, one ξ per ± pair
     k   = 3E/(4π(1−2ν)),   r = 3E(1−4ν)/(4π(1+ν)(1−2ν))
 
-ε_b = ε_t when ε_n ≥ 0 and ε_c otherwise. Bonds do not heal: with a history κ_max (one value per
+ε_b = ε_t when ε_n ≥ 0 and ε_c otherwise (the paper's switch), or with a transition width w > 0 (ours,
+default 0) ε_b = ε_t + (ε_c − ε_t) S(−ε_n/(w ε_t)), S the C¹ smoothstep clamped to [0, 1]: the switch
+makes f jump where a sheared bond's ε_n changes sign, and Newton cannot converge to a state that sits
+on the jump (docs/design.md §3). Bonds do not heal: with a history κ_max (one value per
 direction) f uses max(κ, κ_max). A single bond peaks at κ = (c n)^(−1/n).
 
 The forms use q, never κ = q^(1/n): the root has an infinite derivative at zero strain.
@@ -43,6 +46,10 @@ reference)."""
 DEFAULT_ASSEMBLY = "expression"     # the faster one (docs/vmib_assembly.md)
 
 
+MAX_TRANSITION = 1.0
+"""The widest ε_b transition, in units of ε_t: wider, it is no longer a regularisation of the switch."""
+
+
 @dataclass(frozen=True)
 class VMIBParameters:
     """Macro constants and bond-law shape. Defaults: the paper's Table 1 (ε_c is our choice: 10 ε_t)."""
@@ -54,6 +61,8 @@ class VMIBParameters:
     c: float = 0.15              # shape coefficient of f
     n: float = 4.0               # shape exponent of f
     f_min: float = 1e-6          # residual bond integrity (0: none; exp underflows to 0 when fully broken)
+    eps_b_transition: float = 0.0  # width w [ε_t] of the compressive ε_n over which ε_b passes from ε_t
+    #                                to ε_c (0: the paper's switch at ε_n = 0; `strain_scale`)
     allow_high_poisson: bool = False   # ν ≥ 0.25 makes r ≤ 0: the damaged secant can become indefinite
 
     def check(self) -> None:
@@ -67,6 +76,8 @@ class VMIBParameters:
         for name in ("eps_t", "eps_c", "c"):
             check_finite_range(name, getattr(self, name), low=0.0, low_open=True)
         check_finite_range("f_min", self.f_min, low=0.0, high=0.1)
+        check_finite_range("eps_b_transition", self.eps_b_transition, low=0.0, high=MAX_TRANSITION,
+                           hint=" (in units of eps_t)")
         check_finite_range("n", self.n, low=1.0, high=50.0,
                            hint=" (n < 1 makes the tangent infinite at zero strain)")
 
@@ -106,17 +117,30 @@ def power(x, n):
     return result
 
 
-def bond_parts(eps_n, gamma, eps_t, eps_c, n):
-    """(A, B) = ((|ε_n|/ε_b)ⁿ, (|γ|²/ε_b²)ⁿ) of one bond (UFL): its exponent is q = A + B."""
-    eps_b = ufl.conditional(ufl.ge(eps_n, 0.0), eps_t, eps_c)
+def strain_scale(eps_n, eps_t, eps_c, transition: float = 0.0):
+    """ε_b of a bond of normal strain ε_n (UFL). transition = 0: the paper's switch, ε_t where ε_n ≥ 0 and
+    ε_c otherwise. transition = w > 0: ε_t + (ε_c − ε_t) S(s), s = −ε_n/(w ε_t) clamped to [0, 1] and
+    S(s) = s²(3 − 2s): the same ε_b wherever ε_n ≥ 0 or ε_n ≤ −w ε_t, continuous with a continuous
+    derivative in between, so that f is continuous where a sheared bond's ε_n changes sign (with the
+    switch, its shear part B = (|γ|²/ε_b²)ⁿ jumps there by (ε_c/ε_t)^(2n))."""
+    if transition == 0.0:
+        return ufl.conditional(ufl.ge(eps_n, 0.0), eps_t, eps_c)
+    s = ufl.min_value(ufl.max_value(-eps_n / (transition * eps_t), 0.0), 1.0)
+    return eps_t + (eps_c - eps_t) * s * s * (3 - 2 * s)
+
+
+def bond_parts(eps_n, gamma, eps_t, eps_c, n, transition: float = 0.0):
+    """(A, B) = ((|ε_n|/ε_b)ⁿ, (|γ|²/ε_b²)ⁿ) of one bond (UFL; ε_b from `strain_scale`): its exponent is
+    q = A + B."""
+    eps_b = strain_scale(eps_n, eps_t, eps_c, transition)
     normal = power(abs(eps_n) / eps_b, n)
     shear = power(ufl.dot(gamma, gamma) / eps_b**2, n)   # |γ|² as a dot product: never negative
     return normal, shear
 
 
-def bond_exponent(eps_n, gamma, eps_t, eps_c, n):
+def bond_exponent(eps_n, gamma, eps_t, eps_c, n, transition: float = 0.0):
     """q = κ^n of one bond (UFL): the exponent of f = exp(−c q)."""
-    normal, shear = bond_parts(eps_n, gamma, eps_t, eps_c, n)
+    normal, shear = bond_parts(eps_n, gamma, eps_t, eps_c, n, transition)
     return normal + shear
 
 
@@ -171,12 +195,12 @@ def band_integrity(normal, shear, c, n, stretch, onset=BAND_ONSET):
 
 
 def _integrity(eps_n, gamma, eps_t, eps_c, c, n, history=None, loading_ties=False, stretch=None,
-               onset=BAND_ONSET):
+               onset=BAND_ONSET, transition: float = 0.0):
     """f of one bond with its history (UFL; docs/design.md §3). The paper's law: f = exp(−c max(q, q_max))
     with the history κ_max = q_max^(1/n). With a crack band the history is the bond's damage
     d_max = 1 − f_min, and f = 1 − max(1 − f̃, d_max). Ties go to the history (the secant at a committed
     state) or, with loading_ties, to continued loading."""
-    normal, shear = bond_parts(eps_n, gamma, eps_t, eps_c, n)
+    normal, shear = bond_parts(eps_n, gamma, eps_t, eps_c, n, transition)
 
     def worst(value, kept):
         if kept is None:
@@ -191,32 +215,32 @@ def _integrity(eps_n, gamma, eps_t, eps_c, c, n, history=None, loading_ties=Fals
 
 
 def history_measures(eps, rule: SphereRule, eps_t, eps_c, c, n, stretch=None,
-                     onset=BAND_ONSET) -> ufl.core.expr.Expr:
+                     onset=BAND_ONSET, transition: float = 0.0) -> ufl.core.expr.Expr:
     """UFL vector, per direction of the rule, of what the history keeps the maximum of: the stretch
     κ = q^(1/n) for the paper's law, the damage 1 − f̃ with a crack band (`band_integrity`)."""
     values = []
     for xi in rule.directions:
         eps_n, gamma = bond_kinematics(eps, xi)
         if stretch is None:
-            values.append(bond_exponent(eps_n, gamma, eps_t, eps_c, n) ** (1.0 / n))
+            values.append(bond_exponent(eps_n, gamma, eps_t, eps_c, n, transition) ** (1.0 / n))
         else:
-            values.append(1 - band_integrity(*bond_parts(eps_n, gamma, eps_t, eps_c, n), c, n, stretch,
-                                             onset))
+            parts = bond_parts(eps_n, gamma, eps_t, eps_c, n, transition)
+            values.append(1 - band_integrity(*parts, c, n, stretch, onset))
     return ufl.as_vector(values)
 
 
-def ray_peak_ratios(eps, rule: SphereRule, eps_t, eps_c, c, n) -> ufl.core.expr.Expr:
+def ray_peak_ratios(eps, rule: SphereRule, eps_t, eps_c, c, n, transition: float = 0.0) -> ufl.core.expr.Expr:
     """UFL vector of (A + 2B)/q_pk per direction: ≥ 1 once the bond's force along the ray through the
     strain has peaked (≥ m past the crack band's onset, `band_integrity`)."""
     values = []
     for xi in rule.directions:
-        normal, shear = bond_parts(*bond_kinematics(eps, xi), eps_t, eps_c, n)
+        normal, shear = bond_parts(*bond_kinematics(eps, xi), eps_t, eps_c, n, transition)
         values.append((normal + 2 * shear) / peak_exponent(c, n))
     return ufl.as_vector(values)
 
 
 def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, linear: bool = False,
-           acting=None, loading_ties: bool = False, stretch=None, onset=BAND_ONSET):
+           acting=None, loading_ties: bool = False, stretch=None, onset=BAND_ONSET, transition: float = 0.0):
     """VMIB stress for the UFL strain `eps`.
 
     history: UFL vector per direction of κ_max (the paper's law) or, with a crack band, of the damage
@@ -232,6 +256,7 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
              homogeneous softening state on the homogeneous branch under load control).
     stretch: the crack-band stretch β of the cell (`band_integrity`; a DG0 field or a number), or None:
              the paper's law; onset: where on each bond's branch it starts (`band_integrity`).
+    transition: the width of ε_b's passage from ε_t to ε_c, in units of ε_t (`strain_scale`).
     """
     k, r = bond_stiffness(E, nu)
     sigma = 0
@@ -244,13 +269,13 @@ def stress(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=
             sigma = sigma + float(w) * bond
             continue
         kept = None if history is None else history[i]
-        f = _integrity(eps_n, gamma, eps_t, eps_c, c, n, kept, loading_ties, stretch, onset)
+        f = _integrity(eps_n, gamma, eps_t, eps_c, c, n, kept, loading_ties, stretch, onset, transition)
         sigma = sigma + float(w) * (f_min + (1 - f_min) * f) * bond
     return sigma
 
 
 def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, history=None, stretch=None,
-                onset=BAND_ONSET):
+                onset=BAND_ONSET, transition: float = 0.0):
     """Energy density [J/m³] the bonds dissipate from their history to the trial state at `eps`:
 
         Σ_i w_i ψ_i(ε) (f_r,i(history) − f_r,i(trial)),   ψ = ½ (k ε_n² + r |γ|²),
@@ -262,7 +287,8 @@ def dissipation(eps, rule: SphereRule, E, nu, eps_t, eps_c, c, n, f_min=0.0, his
     for i, (xi, w) in enumerate(zip(rule.directions, rule.weights, strict=True)):
         eps_n, gamma = bond_kinematics(eps, xi)
         old = ufl.exp(-c * power(history[i], n)) if stretch is None else 1 - history[i]
-        new = _integrity(eps_n, gamma, eps_t, eps_c, c, n, history[i], stretch=stretch, onset=onset)
+        new = _integrity(eps_n, gamma, eps_t, eps_c, c, n, history[i], stretch=stretch, onset=onset,
+                         transition=transition)
         psi = 0.5 * (k * eps_n**2 + r * ufl.dot(gamma, gamma))
         total = total + float(w) * psi * (1 - f_min) * (old - new)
     return total
@@ -357,7 +383,7 @@ class VMIB:
     def summary(self) -> dict:
         """The law's parameters as numbers (summary.json; restarts compare them)."""
         p = self.params
-        names = ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min")
+        names = ("E", "nu", "eps_t", "eps_c", "c", "n", "f_min", "eps_b_transition")
         return {name: float(getattr(p, name)) for name in names} | {
             "rule": self.rule.name, "fracture_energy": self.fracture_energy,
             "band_onset": self.band_onset if self.fracture_energy is not None else None}
@@ -382,9 +408,11 @@ class VMIB:
             self.bond_history = fem.Function(space, name=name)
             history = self.bond_history
 
+        transition = self.params.eps_b_transition
+
         def law(strain, **options):
             return stress(strain, self.rule, **k, history=history, stretch=stretch, onset=self.band_onset,
-                          **options)
+                          transition=transition, **options)
 
         def secant(deps):
             return law(eps, acting=deps)
@@ -404,7 +432,7 @@ class VMIB:
                         output=self.history.integrity, damage=lambda: 1.0 - self.history.integrity.x.array,
                         cut_candidates=self.history.cut_candidates,
                         dissipation=dissipation(eps, self.rule, **k, history=history, stretch=stretch,
-                                                onset=self.band_onset),
+                                                onset=self.band_onset, transition=transition),
                         parameters=self.summary(), cell_stress=cell_stress)
 
     def _crack_band(self, domain, strength_scale) -> CrackBand:
@@ -444,9 +472,10 @@ class BondHistory:
         self.integrity = fem.Function(compat.dg0_space(domain), name="bond_integrity")
         k = law.const
         band = law.band
+        transition = law.params.eps_b_transition
         self.expr = compat.expression(history_measures(eps, law.rule, k["eps_t"], k["eps_c"], k["c"], k["n"],
                                                        None if band is None else band.stretch,
-                                                       law.band_onset), space)
+                                                       law.band_onset, transition), space)
         c, n = law.params.c, law.params.n
         if band is None:
             self.broken = (np.log(1e12) / c) ** (1 / n)           # κ at which f = 1e-12
@@ -455,7 +484,7 @@ class BondHistory:
         self.broken, self.cut_level = 1.0 - 1e-12, 1.0 - law.cut_integrity
         self.ratios = fem.Function(space)
         self.ratio_expr = compat.expression(ray_peak_ratios(eps, law.rule, k["eps_t"], k["eps_c"], k["c"],
-                                                            k["n"]), space)
+                                                            k["n"], transition), space)
         self.peaked = np.zeros(len(self.integrity.x.array), dtype=bool)
         self.strain = fem.Function(compat.dg0_space(domain, (3, 3)))
         self.strain_expr = compat.expression(eps, self.strain.function_space)
