@@ -99,20 +99,27 @@ def test_single_bond_peak_closed_form(sign):
     assert eps_pk / eps_b == pytest.approx(1.1362, abs=1e-4)   # docs/design.md §3
 
 
-def tension_scene(comm, rule="lebedev-14", nodes=(3, 3, 5), irreversible=True, strain=1.9):
+def tension_scene(comm, rule="lebedev-14", nodes=(3, 3, 5), irreversible=True, strain=1.9, params=PARAMS):
     """A 1×1×2 bar on rollers pulled along z to a mean strain `strain` × ε_t (uniaxial stress)."""
     domain = box_mesh(comm, (1.0, 1.0, 2.0), nodes)
-    law = vmib.VMIB(PARAMS, get_rule(rule), irreversible=irreversible)
+    law = vmib.VMIB(params, get_rule(rule), irreversible=irreversible)
     fixed = [Fixed(Face("zmin"), (2,)), Fixed(Face("xmin"), (0,)), Fixed(Face("ymin"), (1,))]
     driven = [Displacement(Face("zmax"), 2, 2.0 * strain * PARAMS.eps_t)]
     return Scene(domain, law, fixed, driven, name="vmib_tension"), law
 
 
-def test_tangent_matches_finite_difference(comm):
+@pytest.mark.parametrize("transition", [0.0, vmib.MAX_TRANSITION])
+def test_tangent_matches_finite_difference(comm, transition):
     """J(u)·δ against the central difference (F(u+hδ) − F(u−hδ))/2h at a softening state
     (|ε| ≈ 1.3 ε_t, bonds past the peak), with h = 1e-4 |u|: the O(h²) truncation and round-off keep
-    the relative error below 1e-6 for an exact tangent; a tangent missing f' would be off by O(1)."""
-    scene, _ = tension_scene(comm, irreversible=False)
+    the relative error below 1e-6 for an exact tangent; a tangent missing f' would be off by O(1). With
+    the widest ε_b transition (ε_n in (−ε_t, 0), where random strains of order ε_t put bonds) the
+    tangent also carries ε_b's derivative, whose steepness (ε_c − ε_t)/(w ε_t) raises the truncation's
+    constant (measured 1.1e-6 at h on 2 ranks, 2.7e-5 on 3, whose random state differs): there the
+    test is the order, the error falling fourfold (to 10 %) with each halving of h, as for the switch;
+    a tangent that missed a term would leave an error that does not fall."""
+    scene, _ = tension_scene(comm, irreversible=False,
+                             params=vmib.VMIBParameters(eps_b_transition=transition))
     scene.set_load(0.5)
     rng = np.random.default_rng(comm.rank)
     u = scene.u
@@ -132,20 +139,29 @@ def test_tangent_matches_finite_difference(comm):
     dofs = compat.dirichlet_dofs(scene.boundary.bcs)
     with delta.localForm() as loc:
         loc.array[dofs] = 0.0
-    h = 1e-4 * x.norm() / delta.norm()
     solver._jacobian(None, x, A, A)
     Jd = x.duplicate()
     A.mult(delta, Jd)
-    xp, xm = x.copy(), x.copy()
-    xp.axpy(h, delta)
-    xm.axpy(-h, delta)
-    Fp, Fm = b.duplicate(), b.duplicate()
-    solver._residual(None, xp, Fp)
-    solver._residual(None, xm, Fm)
-    fd = Fp - Fm
-    fd.scale(1 / (2 * h))
-    err = (fd - Jd).norm() / Jd.norm()
-    assert err < 1e-6
+
+    x0 = x.copy()      # x is u's vector, which every residual evaluation overwrites
+
+    def error(relative_step: float) -> float:
+        h = relative_step * x0.norm() / delta.norm()
+        xp, xm = x0.copy(), x0.copy()
+        xp.axpy(h, delta)
+        xm.axpy(-h, delta)
+        Fp, Fm = b.duplicate(), b.duplicate()
+        solver._residual(None, xp, Fp)
+        solver._residual(None, xm, Fm)
+        fd = Fp - Fm
+        fd.scale(1 / (2 * h))
+        return (fd - Jd).norm() / Jd.norm()
+
+    errors = [error(s) for s in (1e-4, 5e-5, 2.5e-5)]
+    if transition == 0.0:
+        assert errors[0] < 1e-6
+    # the central difference of an exact tangent is off by O(h²) alone: a quarter per halving
+    np.testing.assert_allclose(np.array(errors[:-1]) / errors[1:], 4.0, rtol=0.1)
 
 
 def run_curve(comm, **kw):

@@ -65,9 +65,9 @@ def test_stress_is_the_bond_sum_of_its_definition(width, fraction):
 
 @pytest.mark.serial
 def test_transition_changes_nothing_outside_its_width():
-    """Where no bond has −w ε_t < ε_n < 0 the transition is the switch to round-off: uniaxial tension
-    under uniaxial strain every bond has ε_n ≥ 0 (those across the axis exactly 0, where both give ε_t),
-    and under an equal triaxial compression of 3 ε_t every bond has ε_n = −3 ε_t."""
+    """Where no bond has −w ε_t < ε_n < 0 the transition is the switch to round-off: under uniaxial
+    tensile strain every bond has ε_n ≥ 0 (those across the axis exactly 0, where both give ε_t), and
+    under an equal triaxial compression of 3 ε_t every bond has ε_n = −3 ε_t."""
     off, on = laws(0.0)[1], laws(WIDTH)[1]
     p = vmib.VMIBParameters()
     for eps in (np.diag([0.8 * p.eps_t, 0.0, 0.0]), -3 * p.eps_t * np.eye(3)):
