@@ -18,11 +18,12 @@ docs/case_<case>_paper_section.png (and an earlier run's copy removed where it d
 
 A run that has not ended gets an extrapolation of its steps and wall time, marked as such, at its
 rate over its last 100 steps (fewer if it has fewer, and none before its peak if it is past it: a
-path past its peak is not paced as the one before it): for case 1, whose end is separation, the rate
-of crack growth to a grown area of one section of the specimen (L², what a crack across it must have
-at least); for the compression cases, whose end is the paper's last load step, the rate of the load
-fraction to 1 (pre-peak steps are cheaper than those of growth, so before growth this is a lower bound
-on the time, not an estimate of it; past the peak the load fraction falls, and there is none).
+path past its peak is not paced as the one before it): for case 1, whose end is separation, the later
+of a grown area of one section of the specimen (L², what a crack across it must have at least) and a
+reaction fallen to 0.01 × its peak, each at its own rate; for the compression cases, whose end is the
+paper's last load step, the rate of the load fraction to 1, or past the peak the earlier of that and
+the reaction's fall to 0.01 × its peak (pre-peak steps are cheaper than those of growth, so before
+growth this is a lower bound on the time, not an estimate of it). See `extrapolate`.
 """
 
 from __future__ import annotations

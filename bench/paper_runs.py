@@ -27,30 +27,51 @@ def polygons_and_steps(out: Path) -> tuple[list[np.ndarray], np.ndarray]:
     return polygons, np.array([first[tuple(k)] for k in np.round([p.mean(axis=0) for p in polygons], 9)])
 
 
+AXIS_VIEWS = {(0.0, -90.0): (0, 2), (0.0, 90.0): (0, 2), (0.0, 0.0): (1, 2), (0.0, 180.0): (1, 2),
+              (90.0, -90.0): (0, 1), (-90.0, -90.0): (0, 1)}   # (elev, azim) along an axis: the plane seen
+FLAW_OVER = (0.8, 0.8, 0.8, 0.35)      # a flaw's fill in a projection, over the sections grown from it
+
+
 def crack_panel(fig, position: int, polygons, steps, labels: tuple[str, str, str], view: tuple[float, float]):
-    """A 3D panel of the crack in `fig` (subplot 1, 2, `position`): the flaws (cut step ≤ 0) grey, the
-    grown sections coloured by the step that cut them; `labels` of the x, y, z axes, `view` (elev, azim)."""
+    """A panel of the crack in `fig` (subplot 1, 2, `position`): the flaws (cut step ≤ 0) grey, the
+    grown sections coloured by the step that cut them; `labels` of the x, y, z axes, `view` (elev,
+    azim). A view along a coordinate axis (AXIS_VIEWS, e.g. (0, -90): the x–z plane seen from −y) is
+    drawn as the 2D projection onto that plane with equal scales: the later sections over the earlier
+    ones, each outlined in its colour (a section that contains the line of sight projects to its
+    trace), and the flaws over them all, translucent; any other view as a 3D panel."""
     import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    ax3 = fig.add_subplot(1, 2, position, projection="3d")
     cmap = plt.get_cmap("viridis")
     grown = steps > 0
     norm = plt.Normalize(*(steps[grown].min(), steps[grown].max()) if grown.any() else (0, 1))
     colours = [(0.8, 0.8, 0.8, 1.0) if s <= 0 else cmap(norm(s)) for s in steps]
-    ax3.add_collection3d(Poly3DCollection(polygons, facecolors=colours, edgecolors=(0.4, 0.4, 0.4, 0.3),
-                                          linewidths=0.2))
     points = np.concatenate(polygons) if polygons else np.zeros((1, 3))
     lo, hi = points.min(axis=0) - 0.02, points.max(axis=0) + 0.02
-    ax3.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]), xlabel=labels[0],
-            ylabel=labels[1], zlabel=labels[2],
-            title=f"crack: flaws grey, {int(grown.sum())} grown sections by the step that cut them")
-    ax3.set_box_aspect(tuple(hi - lo))
-    for axis in (ax3.xaxis, ax3.yaxis, ax3.zaxis):        # a flat crack's thin axis: few ticks
-        axis.set_major_locator(plt.MaxNLocator(4))
-    ax3.view_init(elev=view[0], azim=view[1])
-    fig.colorbar(plt.cm.ScalarMappable(cmap=cmap, norm=norm), ax=ax3, shrink=0.6, label="step cut")
-    return ax3
+    title = f"crack: flaws grey,\n{int(grown.sum())} grown sections by the step that cut them"
+    plane = AXIS_VIEWS.get((float(view[0]), float(view[1])))
+    if plane is not None:
+        ax = fig.add_subplot(1, 2, position)
+        order = np.argsort(steps, kind="stable")
+        order = np.concatenate([order[steps[order] > 0], order[steps[order] <= 0]])
+        ax.add_collection(PolyCollection([polygons[i][:, plane] for i in order],
+                                         facecolors=[colours[i] if grown[i] else FLAW_OVER for i in order],
+                                         edgecolors=[colours[i] for i in order], linewidths=0.8))
+        ax.set(xlim=(lo[plane[0]], hi[plane[0]]), ylim=(lo[plane[1]], hi[plane[1]]),
+               xlabel=labels[plane[0]], ylabel=labels[plane[1]], aspect="equal", title=title)
+    else:
+        ax = fig.add_subplot(1, 2, position, projection="3d")
+        ax.add_collection3d(Poly3DCollection(polygons, facecolors=colours, edgecolors=(0.4, 0.4, 0.4, 0.3),
+                                             linewidths=0.2))
+        ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]), xlabel=labels[0],
+               ylabel=labels[1], zlabel=labels[2], title=title)
+        ax.set_box_aspect(tuple(hi - lo))
+        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):        # a flat crack's thin axis: few ticks
+            axis.set_major_locator(plt.MaxNLocator(4))
+        ax.view_init(elev=view[0], azim=view[1])
+    fig.colorbar(plt.cm.ScalarMappable(cmap=cmap, norm=norm), ax=ax, shrink=0.6, label="step cut")
+    return ax
 
 
 def figure(path: Path, x: np.ndarray, y: np.ndarray, axes: tuple[str, str, str],

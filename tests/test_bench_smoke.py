@@ -1,7 +1,7 @@
 """Smoke tests of the sphere-rule and VMIB-assembly benchmarks (`bench/sphere_rules.py --quick` and
 `bench/vmib_assembly.py --quick` into a temporary directory), and the extrapolation of the paper-size
-runs (`bench/paper_cases.py`) and the hydraulic paper runs' comparison on synthetic histories, and the
-scenes of `bench/crack_band_peaks.py`'s meshes.
+runs (`bench/paper_cases.py`) and the hydraulic paper runs' comparison on synthetic histories, the
+crack panel's projection, and the scenes of `bench/crack_band_peaks.py`'s meshes.
 
 Serial only (it times assemblies; the assembly bench compiles forms with a fresh JIT cache); ~15-30 s
 once the point laws of its three small rules are in the JIT cache.
@@ -133,6 +133,32 @@ def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
                             end_force=0.01)
     assert ext["steps_to_end"] == pytest.approx(43.5, rel=1e-9)
     assert "fall of the reaction" in ext["basis"]
+
+
+@pytest.mark.serial
+def test_crack_panel_projects_a_view_along_an_axis(monkeypatch):
+    """bench/paper_runs.py's crack panel: a view along y ((elev, azim) = (0, -90)) is the projection onto
+    the x–z plane, so each polygon's drawn vertices are its (x, z) coordinates exactly; the grown
+    sections come in the order of their cut step and the flaws (step ≤ 0) over them; and an oblique
+    view is a 3D panel. Exact comparison: the projection selects coordinates, no arithmetic."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    monkeypatch.syspath_prepend(str(REPO / "bench"))
+    runs = _bench_module("paper_runs")
+    rng = np.random.default_rng(3)
+    polygons = [rng.random((n, 3)) for n in (3, 4, 5)]
+    steps = np.array([7, 0, 2])
+    fig = plt.figure()
+    ax = runs.crack_panel(fig, 2, polygons, steps, ("x", "y", "z"), (0, -90))
+    assert not hasattr(ax, "zaxis") and (ax.get_xlabel(), ax.get_ylabel()) == ("x", "z")
+    paths = ax.collections[0].get_paths()
+    for path, i in zip(paths, (2, 0, 1), strict=True):       # steps 2, 7, then the flaw (0)
+        np.testing.assert_array_equal(path.vertices[:len(polygons[i])], polygons[i][:, [0, 2]])
+    assert hasattr(runs.crack_panel(plt.figure(), 2, polygons, steps, ("x", "y", "z"), (15, -60)), "zaxis")
+    plt.close("all")
 
 
 @pytest.mark.serial
