@@ -141,6 +141,22 @@ def _halves(values: np.ndarray, half: int) -> tuple[float, float]:
     return float(second), float((second - first) / half)
 
 
+def discarded_time(rows: list[dict]) -> dict | None:
+    """Where the steps' time went besides their converged solves, over the rows that record it (a run
+    resumed from a version without the columns has them empty before the restart): the attempts rolled
+    back, their wall time and share of those steps' wall time, and the solves redone with MUMPS. None
+    where no row records it."""
+    kept = [r for r in rows if r.get("discarded_s")]
+    if not kept:
+        return None
+    wall = sum(float(r["wall_s"]) for r in kept)
+    spent = sum(float(r["discarded_s"]) for r in kept)
+    return {"from_step": int(float(kept[0]["step"])), "steps": len(kept),
+            "attempts": sum(int(r["discarded"]) for r in kept), "s": spent,
+            "share_of_wall": spent / wall if wall > 0 else 0.0,
+            "direct_retries": sum(int(r["direct_retries"]) for r in kept)}
+
+
 def analyse(name: str, out: Path, docs: Path) -> dict:
     """Read the run in `out`, write the case's results JSON, its copied run files and its figure;
     return the results."""
@@ -163,6 +179,7 @@ def analyse(name: str, out: Path, docs: Path) -> dict:
                        **{k: float(num["wall_s"][control == k].mean()) for k in sorted(set(control))}},
         "newton_per_step": float(num["newton_iterations"].mean()),
         "krylov_per_newton": float(num["linear_iterations"].sum() / max(num["newton_iterations"].sum(), 1)),
+        "discarded": discarded_time(rows),
         "first_damage": milestone(num, first_damage), "first_growth": milestone(num, first_growth),
         "peak": milestone(num, peak),
         "last": {"step": int(num["step"][-1]), "load_fraction": float(num["lambda"][-1]),

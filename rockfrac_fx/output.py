@@ -63,7 +63,7 @@ class RunOutput:
             history = self.dir / "history.csv"
             resume = resume_step is not None and history.exists()
             if resume:
-                _truncate_history(history, resume_step)
+                _truncate_history(history, resume_step, columns)
             self._csv_file = open(history, "a" if resume else "w", newline="")
             self._csv = csv.DictWriter(self._csv_file, fieldnames=columns)
             if not resume:
@@ -92,20 +92,25 @@ class RunOutput:
             self._csv = None
 
 
-def _truncate_history(path: Path, step: int) -> None:
-    """Keep the header and the complete rows up to `step` of a history.csv (atomically)."""
+def _truncate_history(path: Path, step: int, columns: list[str]) -> None:
+    """Keep the complete rows up to `step` of a history.csv, under the header `columns` (atomically): a
+    run resumed by a version that writes more columns leaves them empty in the earlier rows, and one
+    that writes fewer drops them."""
     with open(path, newline="") as f:
         rows = list(csv.reader(f))
-    keep = rows[:1]
+    header = rows[0] if rows else []
+    keep = []
     for row in rows[1:]:
         try:
-            if len(row) == len(rows[0]) and int(float(row[0])) <= step:
-                keep.append(row)
+            if len(row) == len(header) and int(float(row[0])) <= step:
+                keep.append(dict(zip(header, row, strict=True)))
         except ValueError:
             pass
     tmp = path.with_suffix(".csv.tmp")
     with open(tmp, "w", newline="") as f:
-        csv.writer(f).writerows(keep)
+        writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(keep)
     os.replace(tmp, path)
 
 

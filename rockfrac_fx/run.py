@@ -31,7 +31,10 @@ STEP_COLUMNS = {"step": "step", "load": "load", "lambda": "fraction", "increment
                 "linear_iterations": "linear_iterations", "cutbacks": "cutbacks",
                 "post_step_passes": "post_step_passes", "changes": "changes", "unstable": "unstable",
                 "dissipation_step": "dissipation_step", "dissipation_total": "dissipation_total",
-                "wall_s": "wall_s", "note": "note"}
+                "wall_s": "wall_s", "note": "note", "discarded": "discarded", "discarded_s": "discarded_s",
+                "direct_retries": "direct_retries"}
+# the columns that time the step: they differ between two runs of the same steps
+TIMING_COLUMNS = ("wall_s", "discarded_s")
 
 
 def log0(comm, message: str) -> None:

@@ -237,6 +237,9 @@ class StepRecord:
     dissipation_total: float = math.nan  # ... since the start
     wall_s: float = 0.0          # the step's wall time [s]
     note: str = ""
+    discarded: int = 0           # attempts of the step rolled back: cut-backs, switches, predictor retries
+    discarded_s: float = 0.0     # ... their share of wall_s [s]
+    direct_retries: int = 0      # solves of the step redone with MUMPS (their first Krylov solve failed)
 
 
 @dataclass
@@ -272,6 +275,21 @@ class _Outcome:
         return _Outcome(later.ok, later.why, later.result or self.result, self.iterations + later.iterations,
                         self.linear + later.linear, self.passes + later.passes, self.changes + later.changes,
                         self.dissipation + later.dissipation, self.notes + later.notes)
+
+
+@dataclass
+class _Tally:
+    """Where one step's time went besides its converged solves: the attempts rolled back and their
+    wall time, and the solves redone with MUMPS (`NewtonSolver.solve_with_fallback`)."""
+
+    discarded: int = 0
+    discarded_s: float = 0.0
+    direct_retries: int = 0
+
+    def discard(self, began: float) -> None:
+        """An attempt begun at `began` (time.perf_counter) has been rolled back."""
+        self.discarded += 1
+        self.discarded_s += time.perf_counter() - began
 
 
 @dataclass
@@ -319,6 +337,7 @@ class LoadStepper:
         self.last_dissipation = 0.0           # of the last step [J]
         self.peak_force = 0.0                 # largest |a| of the work pair so far
         self.last_result: SolveResult | None = None
+        self.tally = _Tally()                 # of the step under way
         self.direction: np.ndarray | None = None   # the predictor: u's change over the last step ...
         self.direction_step = 0.0                  # ... and that step's Δλ
         self.path_direction: np.ndarray | None = None   # the path predictor: u's change over the last
@@ -396,6 +415,7 @@ class LoadStepper:
         why = "" if result.converged else f"Newton {result.reason_name} (KSP {result.ksp_reason_name})"
         notes = []
         if result.direct_retry:
+            self.tally.direct_retries += 1
             redo = "MUMPS: the Krylov solve of the first iteration had failed"
             if why:
                 why += f" with {redo}"
@@ -598,7 +618,11 @@ class LoadStepper:
         # been tried (and failed) the step goes on from the committed state
         predicted = o.predictor and self.path_direction is not None
         tried_predictor = False
+        began = None
         while True:
+            if began is not None:
+                self.tally.discard(began)           # the last pass of this loop was rolled back
+            began = time.perf_counter()
             mode = self.mode
             kind, size, at_min = self._size()
             if p.events is not None:
@@ -657,19 +681,23 @@ class LoadStepper:
                 switched.add(mode)
                 continue
             if mode == LOAD and at_min:
+                self.tally.discard(began)
                 return self._recover_or_fail(size, out.why, saved, cutbacks, start)
             if at_min:
                 # both controls failed at their smallest steps: the last resort of load control
                 self.mode = LOAD
+                self.tally.discard(began)
                 return self._recover_or_fail(min(o.min_step, 1.0 - self.fraction), out.why, saved, cutbacks,
                                              start)
             cutbacks += 1
             if by_dissipation:
                 self.amount = max(size * o.cutback, o.min_dissipation * self.first_amount)
-                self.log(f"step {self.step + 1}: cut back ({out.why}); Δτ {size:.3g} -> {self.amount:.3g} J")
+                self.log(f"step {self.step + 1}: cut back after {time.perf_counter() - began:.1f} s "
+                         f"({out.why}); Δτ {size:.3g} -> {self.amount:.3g} J")
             else:
                 self.increment = max(size * o.cutback, o.min_step)
-                self.log(f"step {self.step + 1}: cut back ({out.why}); Δλ {size:.3g} -> {self.increment:.3g}")
+                self.log(f"step {self.step + 1}: cut back after {time.perf_counter() - began:.1f} s "
+                         f"({out.why}); Δλ {size:.3g} -> {self.increment:.3g}")
 
     def _recover_or_fail(self, size: float, why: str, saved, cutbacks: int, start) -> _Step | str:
         """Load control at its minimum step failed: the recovery of phase 3, or the failure message."""
@@ -768,6 +796,7 @@ class LoadStepper:
             if max_steps is not None and len(report.records) >= max_steps:
                 break
             t_step = time.perf_counter()
+            self.tally = _Tally()
             lam0 = self.fraction
             start = self.problem.u.x.array.copy()
             step = self._step(pair)
@@ -797,7 +826,9 @@ class LoadStepper:
                                 control=step.mode,
                                 dissipation_step=out.dissipation if new is not None else math.nan,
                                 dissipation_total=self.dissipated if new is not None else math.nan,
-                                wall_s=time.perf_counter() - t_step, note="; ".join(out.notes))
+                                wall_s=time.perf_counter() - t_step, note="; ".join(out.notes),
+                                discarded=self.tally.discarded, discarded_s=self.tally.discarded_s,
+                                direct_retries=self.tally.direct_retries)
             report.records.append(record)
             self._remember(step, start, increment)
             self._adapt(step, increment, work)

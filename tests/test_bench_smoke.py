@@ -82,6 +82,24 @@ def test_vmib_assembly_quick(tmp_path):
 
 
 @pytest.mark.serial
+def test_paper_case_discarded_time_counts_the_rows_that_record_it(monkeypatch):
+    """bench/paper_cases.py's account of the rolled-back attempts, on a history resumed at step 2 by a
+    version that records them (steps 1–2 empty): over steps 3–5 only, 3 attempts, 6 s of their 12 s of
+    wall time (exact binary fractions), 1 redo with MUMPS; none recorded: None."""
+    monkeypatch.syspath_prepend(str(REPO / "bench"))
+    cases = _bench_module("paper_cases")
+    empty = {"discarded": "", "discarded_s": "", "direct_retries": ""}
+    rows = [{"step": "1", "wall_s": "100.0", **empty}, {"step": "2", "wall_s": "100.0", **empty},
+            {"step": "3", "wall_s": "2.0", "discarded": "0", "discarded_s": "0.0", "direct_retries": "0"},
+            {"step": "4", "wall_s": "8.0", "discarded": "3", "discarded_s": "6.0", "direct_retries": "1"},
+            {"step": "5", "wall_s": "2.0", "discarded": "0", "discarded_s": "0.0", "direct_retries": "0"}]
+    assert cases.discarded_time(rows) == {"from_step": 3, "steps": 3, "attempts": 3, "s": 6.0,
+                                          "share_of_wall": 0.5, "direct_retries": 1}
+    assert cases.discarded_time(rows[:2]) is None
+    assert cases.discarded_time([{"step": "1", "wall_s": "1.0"}]) is None   # a history before the columns
+
+
+@pytest.mark.serial
 def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
     """bench/paper_cases.py's extrapolation of a run that has not ended: on a synthetic history whose
     load fraction grows by exactly 0.005 per step from 0.4 (61 steps: λ = 0.705 at the last), 59 steps

@@ -19,6 +19,7 @@ import pytest
 import ufl
 
 from rockfrac_fx import checkpoint, compat
+from rockfrac_fx.run import TIMING_COLUMNS
 
 SCRIPT = Path(__file__).with_name("checkpoint_scene.py")
 ROOT = SCRIPT.parents[1]
@@ -103,7 +104,7 @@ def test_killed_and_restarted_run_equals_uninterrupted_run(tmp_path, ranks, cont
         assert ra.keys() == rb.keys()
         for k in real:
             np.testing.assert_allclose(float(rb[k]), float(ra[k]), rtol=1e-10, atol=1e-10 * abs(float(ra[k])))
-        exact = set(ra) - set(real) - {"wall_s"}
+        exact = set(ra) - set(real) - set(TIMING_COLUMNS)
         assert {k: ra[k] for k in exact} == {k: rb[k] for k in exact}
     summary = json.loads((killed / "summary.json").read_text())
     assert summary["completed"] and summary["steps"] == steps
@@ -209,3 +210,20 @@ def test_a_new_history_is_checkpointed_without_changing_the_checkpoint(comm, sha
     assert stepper.step == 3 and stepper.fraction == pytest.approx(0.75, abs=1e-15)
     arrays = checkpoint.read_arrays(Path(shared_tmp) / "ck")
     assert "cell.law.peak_volumetric_strain" in arrays
+
+
+@pytest.mark.serial
+def test_a_resumed_history_takes_the_resuming_versions_columns(tmp_path):
+    """A run resumed by a version that writes other columns: the rows up to the restart step keep their
+    values under the new header (a new column empty, a dropped one gone); the rows past it, and a torn
+    last row, are removed."""
+    from rockfrac_fx.output import _truncate_history
+
+    path = tmp_path / "history.csv"
+    path.write_text("step,wall_s,old\n1,0.5,a\n2,0.25,b\n3,0.125,c\n4,0.0")
+    _truncate_history(path, 2, ["step", "wall_s", "discarded"])
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [list(r) for r in rows] == [["step", "wall_s", "discarded"]] * 2
+    assert rows == [{"step": "1", "wall_s": "0.5", "discarded": ""},
+                    {"step": "2", "wall_s": "0.25", "discarded": ""}]

@@ -37,6 +37,7 @@ from rockfrac_fx.cli import stepper_options
 from rockfrac_fx.loading import Displacement, Face, Fixed
 from rockfrac_fx.materials import vmib
 from rockfrac_fx.point import vmib_point
+from rockfrac_fx.run import TIMING_COLUMNS
 from rockfrac_fx.scene import Scene
 from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.stepping import LoadStepper, StepperOptions
@@ -579,10 +580,10 @@ REAL = ("load", "lambda", "increment", "dissipation_step", "dissipation_total", 
 def assert_same_rows(reference: list[dict], rows: list[dict], atol: dict[str, float],
                      ignore: tuple[str, ...] = ()) -> None:
     """The same steps with the same integers and words, every real column within its absolute tolerance
-    (wall_s and the `ignore` columns excepted)."""
+    (the timing columns and the `ignore` columns excepted)."""
     assert [r["step"] for r in rows] == [r["step"] for r in reference]
     for a, b in zip(reference, rows, strict=True):
-        for key in a.keys() - {"wall_s", *ignore}:
+        for key in a.keys() - {*TIMING_COLUMNS, *ignore}:
             if key in REAL:
                 assert float(b[key]) == pytest.approx(float(a[key]), rel=0, abs=atol[key]), (a["step"], key)
             else:

@@ -15,7 +15,7 @@ predictor.
 """
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -122,6 +122,11 @@ def test_a_settle_that_unloads_to_zero_fails_the_step_instead_of_separating():
                              min_step=0.1 / 64)
     report = LoadStepper(spring, options).run(max_steps=20)
     assert report.records, report.failure
+    # every cut-back rolls an attempt back; the attempts' time is part of the step's
+    assert any(r.cutbacks > 0 for r in report.records)
+    for r in report.records:
+        assert r.discarded >= r.cutbacks and 0.0 <= r.discarded_s <= r.wall_s
+        assert (r.discarded == 0) == (r.discarded_s == 0.0)
     assert all(r.fraction > 0 for r in report.records)
     assert report.end != "separated"
     # the event is reached (λ = λ* exactly), its re-solve fails and the stepper says why
@@ -153,6 +158,7 @@ class SofteningPath:
 
     stuck: tuple[int, ...] = (1,)
     refuse_predicted: bool = False
+    direct: bool = False                # every solve reports a redo with MUMPS
     k: float = 10.0
     lam: float = 0.5
     amount: float = 0.0
@@ -190,11 +196,11 @@ class SofteningPath:
         at_start = self.u.x.array[0] == u_c and self.lam == lam_c
         self.path.solver.undetermined = at_start and self.commits in self.stuck
         if self.path.solver.undetermined or (self.refuse_predicted and not at_start):
-            return result(False)
+            return replace(result(False), direct_retry=self.direct)
         self.u.x.array[:] = u_c + self.amount
         self.lam = lam_c - self.amount / 10
         self.k = k_c - 2 * self.amount / (lam_c * self.lam)
-        return result(True)
+        return replace(result(True), direct_retry=self.direct)
 
     def accept(self):
         return True, ""
@@ -239,9 +245,15 @@ def test_a_dissipation_step_after_a_clean_one_starts_from_the_path_predictor():
     assert path.starts[1][1:] == pytest.approx((0.25, 0.475), rel=1e-12)
     assert len(path.starts) == 2
 
+    assert [r.discarded for r in report.records] == [0, 0]
+
     refusing = SofteningPath(stuck=(), refuse_predicted=True)
     report = dissipating(refusing, adapt=False).run(max_steps=2)
     assert [r.cutbacks for r in report.records] == [0, 0]
+    # the refused start is rolled back: one discarded attempt, timed inside the step's own wall time
+    assert [r.discarded for r in report.records] == [0, 1]
+    assert report.records[0].discarded_s == 0.0
+    assert 0.0 < report.records[1].discarded_s <= report.records[1].wall_s
     assert [r.dissipation_step for r in report.records] == pytest.approx([0.125, 0.125], rel=1e-12)
     assert refusing.starts[1][1:] == pytest.approx((0.25, 0.475), rel=1e-12)
     assert refusing.starts[2] == (1, 0.125, 0.4875)
@@ -275,6 +287,16 @@ def test_an_undetermined_dissipation_step_starts_from_the_path_predictor():
     resumed.restore_state(checkpoint[0])
     resumed.run(max_steps=1)
     assert fresh.starts[-1] == path.starts[2]
+
+
+def test_the_solves_redone_with_mumps_are_counted_in_their_step():
+    """Every solve of a step that `solve_with_fallback` redid with MUMPS counts, the discarded ones too:
+    the refused predicted start of step 2 and its retry from the committed state are two."""
+    path = SofteningPath(stuck=(), refuse_predicted=True, direct=True)
+    report = dissipating(path, adapt=False).run(max_steps=2)
+    assert [r.direct_retries for r in report.records] == [1, 2]
+    assert [r.discarded for r in report.records] == [0, 1]
+    assert "MUMPS" in report.records[0].note
 
 
 def test_dissipation_control_is_re_entered_at_the_last_phases_step():

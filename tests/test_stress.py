@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rockfrac_fx.run import TIMING_COLUMNS
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results" / "stress"
 BAR = ROOT / "cases" / "weak_layer_bar.py"
@@ -67,10 +69,11 @@ def history(out: Path) -> list[dict]:
 
 
 def assert_same_path(reference: list[dict], resumed: list[dict], rtol: float) -> None:
-    """The same steps with the same integers, and every real column within rtol (wall_s excepted)."""
+    """The same steps with the same integers, and every real column within rtol (the timing columns
+    excepted)."""
     assert [r["step"] for r in resumed] == [r["step"] for r in reference]
     for a, b in zip(reference, resumed, strict=True):
-        for key in a.keys() - {"wall_s", "note"}:
+        for key in a.keys() - {*TIMING_COLUMNS, "note"}:
             try:
                 x, y = float(a[key]), float(b[key])
             except ValueError:
