@@ -20,15 +20,16 @@ smaller increment (Δλ or Δτ). Below the smallest increment the run stops wit
 last converged state.
 
 Dissipation control (`StepperOptions.control = "dissipation"`) starts in load control, switches to
-dissipation control when a step dissipates `switch_fraction` of its work or, once dissipation has
-begun, a load step fails; back when λ grows while a step dissipates under `reload_fraction` of its
-work, or the state is elastic (elastic reloading dissipates nothing, so dissipation control cannot run
-there; a committed state that only looks elastic after a dissipation step, where the path turns through
-the secant's direction, is first retried from the path predictor, `_predict_path`, from which every
-dissipation step after a clean one starts too); and falls back to the recovery of phase 3 only where
-both controls fail at their smallest steps (docs/design.md §8). Δτ adapts to the Newton iterations:
-Δτ ← Δτ · min(0.5^((n − n_opt)/4), 2). The run ends when λ reaches 1 or
-the reaction has fallen below `end_force_fraction` of its peak (full separation).
+dissipation control when a step dissipates `switch_fraction` of its work or, once dissipation has begun,
+a load step fails (such a load step gets `handover_iterations` Newton iterations, not the solver's
+default: past the peak the load steps that converge need few); back when λ grows while a step dissipates
+under `reload_fraction` of its work, or the state is elastic (elastic reloading dissipates nothing, so
+dissipation control cannot run there; a committed state that only looks elastic after a dissipation
+step, where the path turns through the secant's direction, is first retried from the path predictor,
+`_predict_path`, from which every dissipation step after a clean one starts too); and falls back to the
+recovery of phase 3 only where both controls fail at their smallest steps (docs/design.md §8). Δτ adapts
+to the Newton iterations: Δτ ← Δτ · min(0.5^((n − n_opt)/4), 2). The run ends when λ reaches 1 or the
+reaction has fallen below `end_force_fraction` of its peak (full separation).
 
 A staggered law with brittle onsets (`Problem.events`, the damage law) has no dissipation to prescribe
 in a solve; its dissipation control is **event control**: each step scales the load to the next
@@ -200,6 +201,10 @@ class StepperOptions:
     event_tolerance: float = 1e-6    # event control: the load of an event is settled when the next
     #                                  event's scale is 1 to this (contact changes make it iterate)
     event_iterations: int = 8        # ... in at most this many solves
+    handover_iterations: int = 12    # Newton iterations of a load step that can hand over to dissipation
+    #                                  control: past the peak a load step that converges takes at most
+    #                                  9 (cases 1 and 2 at the paper's mesh, docs/performance.md); one
+    #                                  that needs more is at a snap-back, where the handover is the remedy
 
     def __post_init__(self):
         check_finite_range("max_step", self.max_step, low=0.0, high=1.0, low_open=True)
@@ -218,6 +223,7 @@ class StepperOptions:
         check_finite_range("end_force_fraction", self.end_force_fraction, low=0.0, high=1.0, high_open=True)
         check_finite_range("event_tolerance", self.event_tolerance, low=0.0, high=0.1, low_open=True)
         check_int_range("event_iterations", self.event_iterations, low=1)
+        check_int_range("handover_iterations", self.handover_iterations, low=1)
 
 
 @dataclass
@@ -424,13 +430,16 @@ class LoadStepper:
         return _Outcome(result.converged, why, result, result.iterations, result.linear_iterations,
                         notes=notes)
 
-    def _advance(self, kind: str, size: float, start, predicted: bool = False
+    def _advance(self, kind: str, size: float, start, predicted: bool = False, handover: bool = False
                  ) -> tuple[_Outcome, str] | None:
         """Phase 1: solve the step of `size` (Δτ under dissipation control, Δλ under load control; event
         control has none) from the committed state, whose work pair is `start`; accept it. Returns the
         outcome and how the step was controlled in the end (a load step that passes an onset of a law
         with events becomes that event), or None: event control has no event before the full load.
-        `predicted`: a dissipation step starts from the path predictor (`_predict_path`)."""
+        `predicted`: a dissipation step starts from the path predictor (`_predict_path`). `handover`: a
+        load step whose failure hands over to dissipation control, solved in at most
+        `handover_iterations` Newton iterations (the rest of the default's would be spent at a
+        snap-back)."""
         p, o = self.problem, self.options
         if kind == EVENT:
             out = self._advance_event()
@@ -452,7 +461,7 @@ class LoadStepper:
         else:
             p.set_load(self.fraction + size)
             self._predict(size)
-            out = self._solve(p.solver)
+            out = self._solve(p.solver, o.handover_iterations if handover else None)
             scale = p.events.scale() if out.ok and self._events() is not None else math.inf
             if scale < 1.0 - o.event_tolerance:
                 event = self._advance_event(scale)   # an onset inside the step: go back to it
@@ -627,7 +636,8 @@ class LoadStepper:
             kind, size, at_min = self._size()
             if p.events is not None:
                 p.events.hold(self._events() is not None)
-            advanced = self._advance(kind, size, start, predicted)
+            handover = self._hands_over(mode, switched)
+            advanced = self._advance(kind, size, start, predicted, handover)
             if advanced is None:                      # no event before the full load: load control
                 rollback(p.stateful, saved)
                 self.mode, self.increment = LOAD, min(self.increment, 1.0 - self.fraction)
@@ -677,7 +687,8 @@ class LoadStepper:
                 self.log(f"step {self.step + 1}: load control (the state is elastic: no dissipation to "
                          "prescribe)")
                 continue
-            if o.control == "dissipation" and mode not in switched and self._switch(mode, at_min, out.why):
+            if handover or (mode == DISSIPATION and at_min and mode not in switched):
+                self._switch(mode, out.why)
                 switched.add(mode)
                 continue
             if mode == LOAD and at_min:
@@ -719,17 +730,21 @@ class LoadStepper:
         done = "; ".join(rec.notes)
         return head + f"the recovery reached load fraction {reached:.6g} ({done}), but {out.why}"
 
-    def _switch(self, mode: str, at_min: bool, why: str) -> bool:
-        """Dissipation control: change the mode after a failed attempt (at most once each way a step)."""
-        if mode == LOAD and self.last_dissipation > 0.0:
+    def _hands_over(self, mode: str, switched: set[str]) -> bool:
+        """Whether a failed load attempt of this step would hand over to dissipation control: once
+        dissipation has begun, at most once a step."""
+        return (self.options.control == "dissipation" and mode == LOAD and LOAD not in switched
+                and self.last_dissipation > 0.0)
+
+    def _switch(self, mode: str, why: str) -> None:
+        """Dissipation control: the other mode after a failed attempt, at most once each way a step: a
+        load attempt where it `_hands_over`, a dissipation attempt at its smallest Δτ."""
+        if mode == LOAD:
             self._to_dissipation(self.amount or self.last_dissipation, f"a load step failed: {why}")
-            return True
-        if mode == DISSIPATION and at_min:
+        else:
             self.mode = LOAD
             self.log(f"step {self.step + 1}: dissipation control failed at its smallest Δτ ({why}); "
                      "back to load control")
-            return True
-        return False
 
     def _to_dissipation(self, amount: float, why: str) -> None:
         self.mode = DISSIPATION

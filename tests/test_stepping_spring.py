@@ -289,6 +289,38 @@ def test_an_undetermined_dissipation_step_starts_from_the_path_predictor():
     assert fresh.starts[-1] == path.starts[2]
 
 
+def test_a_load_step_that_can_hand_over_gets_the_handover_iterations():
+    """Once dissipation has begun, a load step whose failure hands over to dissipation control is solved
+    in at most `handover_iterations` Newton iterations and, failing, hands over (one discarded attempt);
+    before dissipation has begun, and under displacement control, it gets the solver's default (None)
+    and a failure cuts the step back."""
+    def stepper(control: str, last_dissipation: float) -> tuple[LoadStepper, list]:
+        path = SofteningPath(stuck=())
+        asked = []
+
+        def load_solve(max_iterations=None, secant=False):
+            asked.append(max_iterations)
+            return result(len(asked) > 1)            # the first load attempt fails
+
+        path.solver = SimpleNamespace(solve=load_solve)
+        s = LoadStepper(path, StepperOptions(control=control, handover_iterations=7, adapt=False))
+        state = s.state()
+        s.restore_state(State(nodes=state.nodes, values={**state.values, "amount": 0.125,
+                                                         "first_amount": 0.125,
+                                                         "last_dissipation": last_dissipation}))
+        return s, asked
+
+    s, asked = stepper("dissipation", 0.01)
+    record = s.run(max_steps=1).records[0]
+    assert asked == [7] and record.control == "dissipation" and record.discarded == 1
+    assert record.cutbacks == 0
+    for control, last in (("dissipation", 0.0), ("displacement", 0.01)):
+        s, asked = stepper(control, last)
+        record = s.run(max_steps=1).records[0]
+        assert asked == [None, None] and record.control == "load", control
+        assert record.cutbacks == 1 and record.discarded == 1
+
+
 def test_the_solves_redone_with_mumps_are_counted_in_their_step():
     """Every solve of a step that `solve_with_fallback` redid with MUMPS counts, the discarded ones too:
     the refused predicted start of step 2 and its retry from the committed state are two."""
