@@ -23,15 +23,13 @@ Dissipation control (`StepperOptions.control = "dissipation"`) starts in load co
 dissipation control when a step dissipates `switch_fraction` of its work or, once dissipation has begun,
 a load step fails (such a load step gets `handover_iterations` Newton iterations, not the solver's
 default: past the peak the load steps that converge need few); back when λ grows while a step dissipates
-under `reload_fraction` of its work, when a dissipation step fails (`reload_first`: one load step,
-before smaller Δτ; past a release the path mostly reloads), or the state is elastic (elastic reloading
-dissipates nothing, so dissipation control cannot run there; a committed state that only looks elastic
-after a dissipation step, where the path turns through the secant's direction, is first retried from the
-path predictor, `_predict_path`, from which every dissipation step after a clean one starts too); and
-falls back to the recovery of phase 3 only where both controls fail at their smallest steps
-(docs/design.md §8). Δτ adapts to the Newton iterations: Δτ ← Δτ · min(0.5^((n − n_opt)/4), 2). The run
-ends when λ reaches 1 or the reaction has fallen below `end_force_fraction` of its peak (full
-separation).
+under `reload_fraction` of its work, or the state is elastic (elastic reloading dissipates nothing, so
+dissipation control cannot run there; a committed state that only looks elastic after a dissipation
+step, where the path turns through the secant's direction, is first retried from the path predictor,
+`_predict_path`, from which every dissipation step after a clean one starts too); and falls back to the
+recovery of phase 3 only where both controls fail at their smallest steps (docs/design.md §8). Δτ adapts
+to the Newton iterations: Δτ ← Δτ · min(0.5^((n − n_opt)/4), 2). The run ends when λ reaches 1 or the
+reaction has fallen below `end_force_fraction` of its peak (full separation).
 
 A staggered law with brittle onsets (`Problem.events`, the damage law) has no dissipation to prescribe
 in a solve; its dissipation control is **event control**: each step scales the load to the next
@@ -203,7 +201,6 @@ class StepperOptions:
     event_tolerance: float = 1e-6    # event control: the load of an event is settled when the next
     #                                  event's scale is 1 to this (contact changes make it iterate)
     event_iterations: int = 8        # ... in at most this many solves
-    reload_first: bool = True        # a failed dissipation step tries one load step before smaller Δτ
     handover_iterations: int = 12    # Newton iterations of a load step that can hand over to dissipation
     #                                  control: past the peak a load step that converges takes at most
     #                                  9 (cases 1 and 2 at the paper's mesh, docs/performance.md); one
@@ -689,19 +686,6 @@ class LoadStepper:
                 self.mode = LOAD
                 self.log(f"step {self.step + 1}: load control (the state is elastic: no dissipation to "
                          "prescribe)")
-                continue
-            if (o.reload_first and by_dissipation and not at_min and DISSIPATION not in switched
-                    and self._hands_over(LOAD, switched)):
-                # past a release the path mostly reloads elastically, which dissipation control cannot
-                # follow (each smaller Δτ fails until one is small enough to end on the reloading line):
-                # one load step first, which hands back (`_hands_over`) at the next smaller Δτ
-                cutbacks += 1
-                self.amount = max(size * o.cutback, o.min_dissipation * self.first_amount)
-                self.mode = LOAD
-                switched.add(DISSIPATION)
-                self.log(f"step {self.step + 1}: dissipation control failed after "
-                         f"{time.perf_counter() - began:.1f} s ({out.why}); a load step first, then "
-                         f"Δτ {size:.3g} -> {self.amount:.3g} J")
                 continue
             if handover or (mode == DISSIPATION and at_min and mode not in switched):
                 self._switch(mode, out.why)

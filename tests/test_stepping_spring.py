@@ -159,7 +159,6 @@ class SofteningPath:
     stuck: tuple[int, ...] = (1,)
     refuse_predicted: bool = False
     direct: bool = False                # every solve reports a redo with MUMPS
-    failing: int = 0                    # this many dissipation solves fail first (Newton diverges)
     k: float = 10.0
     lam: float = 0.5
     amount: float = 0.0
@@ -196,8 +195,7 @@ class SofteningPath:
         self.starts.append((self.commits, float(self.u.x.array[0]), self.lam))
         at_start = self.u.x.array[0] == u_c and self.lam == lam_c
         self.path.solver.undetermined = at_start and self.commits in self.stuck
-        if self.path.solver.undetermined or (self.refuse_predicted and not at_start) or self.failing > 0:
-            self.failing = max(self.failing - 1, 0)
+        if self.path.solver.undetermined or (self.refuse_predicted and not at_start):
             return replace(result(False), direct_retry=self.direct)
         self.u.x.array[:] = u_c + self.amount
         self.lam = lam_c - self.amount / 10
@@ -321,42 +319,6 @@ def test_a_load_step_that_can_hand_over_gets_the_handover_iterations():
         record = s.run(max_steps=1).records[0]
         assert asked == [None, None] and record.control == "load", control
         assert record.cutbacks == 1 and record.discarded == 1
-
-
-def test_a_failed_dissipation_step_tries_one_load_step_before_a_smaller_dissipation():
-    """`reload_first`: where a dissipation step fails (not at its smallest Δτ) and a load step could
-    hand back, one load step comes first (in `handover_iterations`); converged, the step is a load step
-    and Δτ is halved for the next phase; failed, the step goes on in dissipation control at half the
-    Δτ (to 1e-12: the dissipation is a difference of once-rounded work terms). Off, or where no load
-    step could hand back (no dissipation yet), the failure cuts Δτ back and stays in dissipation
-    control."""
-    def run(load_converges: bool, **options) -> tuple[list, object, LoadStepper]:
-        path = SofteningPath(stuck=(), failing=1)
-        asked = []
-
-        def load_solve(max_iterations=None, secant=False):
-            asked.append(max_iterations)
-            return result(load_converges)
-
-        path.solver = SimpleNamespace(solve=load_solve)
-        stepper = dissipating(path, adapt=False, handover_iterations=7, **options)
-        stepper.last_dissipation = 0.01
-        return asked, stepper.run(max_steps=1).records[0], stepper
-
-    asked, record, stepper = run(True)
-    assert asked == [7] and record.control == "load" and record.cutbacks == 1 and record.discarded == 1
-    assert stepper.amount == 0.0625
-    asked, record, stepper = run(False)
-    assert asked == [7] and record.control == "dissipation" and record.cutbacks == 1
-    assert record.discarded == 2 and record.dissipation_step == pytest.approx(0.0625, rel=1e-12)
-    asked, record, _ = run(True, reload_first=False)
-    assert asked == [] and record.control == "dissipation"
-    assert record.dissipation_step == pytest.approx(0.0625, rel=1e-12)
-    path = SofteningPath(stuck=(), failing=1)
-    path.solver = SimpleNamespace(solve=lambda max_iterations=None, secant=False: result(True))
-    stepper = dissipating(path, adapt=False)          # last_dissipation 0: no load step could hand back
-    record = stepper.run(max_steps=1).records[0]
-    assert record.control == "dissipation" and record.dissipation_step == pytest.approx(0.0625, rel=1e-12)
 
 
 def test_the_solves_redone_with_mumps_are_counted_in_their_step():
