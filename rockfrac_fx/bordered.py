@@ -27,6 +27,7 @@ constraint is written with it once for both (docs/design.md, "Path following").
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Protocol
 
 import ufl
@@ -38,6 +39,16 @@ from rockfrac_fx.loading import BoundaryConditions
 from rockfrac_fx.solver import MAX_FORCING, NewtonSolver, SolveResult, TangentForm
 
 _REASON = PETSc.SNES.ConvergedReason
+
+
+def stalled(merits: Sequence[float], window: int) -> bool:
+    """Whether a Newton solve with these merits (one per iterate, the first at its start) has stalled:
+    from iterate 2·window on, the last merit is above half the one `window` iterates before; never for
+    window 0. A converging Newton solve loses a decade or more per iterate at its end; a stalled one
+    is cut back by the stepper, which is cheaper than running it to the iteration limit
+    (docs/performance.md, "Stalled bordered solves")."""
+    k = len(merits) - 1
+    return window > 0 and k >= 2 * window and merits[k] > 0.5 * merits[k - window]
 
 
 class LoadParameter(Protocol):
@@ -289,10 +300,11 @@ class BorderedNewton:
     tangent: the tangent form to use instead of the Newton solver's (same residual, another
     derivative where the law is not differentiable, e.g. `Material.loading_stress`), refreshed before
     each assembly; compiled at the first solve. max_backtracks: halvings of the line search (0: full
-    steps)."""
+    steps). stall_window: the window of the stall test (`stalled`; 0: off, run to the iteration
+    limit)."""
 
     def __init__(self, newton: NewtonSolver, load: LoadParameter, constraint: Constraint,
-                 tangent: TangentForm | None = None, max_backtracks: int = 0):
+                 tangent: TangentForm | None = None, max_backtracks: int = 0, stall_window: int = 0):
         self.newton = newton
         self._tangent_ufl = tangent
         self._tangent: fem.Form | None = None
@@ -308,6 +320,7 @@ class BorderedNewton:
         self.derivative = math.nan        # g_u·t + g_μ at the last iterate: dg/dμ along the path
         self.undetermined = False         # the last solve stopped at once: g does not fix μ there
         self.max_backtracks = max_backtracks
+        self.stall_window = stall_window
 
     def _assemble_tangent(self, secant: bool) -> fem.Form:
         """The solve's tangent (or the secant operator) at the current state into the Newton solver's
@@ -364,7 +377,8 @@ class BorderedNewton:
         floor of the force scale) and |g| ≤ rtol × the constraint's scale, or when ‖r‖ stalls below the
         floor_scale × force scale (an ill-conditioned system at its round-off floor). The force
         scale grows only with converged load norms: a wild iterate of a failed solve must not loosen
-        the floor of later ones. With `max_backtracks` > 0 (and a line search other than "basic"), an
+        the floor of later ones. Stopped as DIVERGED_LOCAL_MIN where the merit below has `stalled`
+        (`stall_window`). With `max_backtracks` > 0 (and a line search other than "basic"), an
         update that does not reduce the merit ‖r‖/(load norm) + |g|/(constraint scale) is halved, up to
         that many times (the softening tangents of fracture make full Newton steps cycle)."""
         n, o = self.newton, self.options
@@ -378,6 +392,7 @@ class BorderedNewton:
         self.undetermined = False
         iterations = linear = 0
         reason, ksp_reason, at_floor, previous = _REASON.ITERATING, 0, False, math.inf
+        merits: list[float] = []           # the line search's merit at each iterate (the stall test)
         norm, g, load_norm = self._evaluate()
         while True:
             if not (math.isfinite(norm) and math.isfinite(g)):
@@ -394,6 +409,12 @@ class BorderedNewton:
             previous = norm
             if iterations == max_iterations:
                 reason = _REASON.DIVERGED_MAX_IT
+                break
+            force = max(load_norm, floor)          # 0 only at rest: then full steps
+            merit = norm / force + abs(g) / g_scale if force > 0 else math.nan
+            merits.append(merit)
+            if stalled(merits, self.stall_window):
+                reason = _REASON.DIVERGED_LOCAL_MIN
                 break
             a = self._assemble_tangent(secant)
             self.ksp.getPC().setReusePreconditioner(iterations % n.preconditioner_lag() != 0)
@@ -429,8 +450,6 @@ class BorderedNewton:
                 break
             x.copy(x0)
             mu0 = self.load.get()
-            force = max(load_norm, floor)          # 0 only at rest: then full steps
-            merit = norm / force + abs(g) / g_scale if force > 0 else math.nan
             alpha = 1.0
             for halving in range(self.max_backtracks + 1):   # halving == max: take what it reached
                 self._move(x0, mu0, dmu, alpha)

@@ -20,7 +20,14 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from rockfrac_fx.solver import AUTO_DOFS, LINE_SEARCHES, LINEAR_SOLVERS, MAX_PC_LAG, SolverOptions
+from rockfrac_fx.solver import (
+    AUTO_DOFS,
+    LINE_SEARCHES,
+    LINEAR_SOLVERS,
+    MAX_PC_LAG,
+    MAX_STALL_WINDOW,
+    SolverOptions,
+)
 from rockfrac_fx.sphere import get_rule
 from rockfrac_fx.stepping import StepperOptions
 from rockfrac_fx.validate import (
@@ -150,6 +157,11 @@ def add_common_arguments(p: Parser, out: str, rule: str | None = "bazant-oh-21",
                  "until its linear error is this share of the Newton tolerance (inexact Newton; the path "
                  "tangent is always solved to 1e-10), in [0, 1] (0: every solve to 1e-10; docs/design.md "
                  "§8)")
+    checked(p, "--stall-window", type=int, default=SolverOptions.stall_window,
+            check=lambda v: check_int_range("stall-window", v, 0, MAX_STALL_WINDOW),
+            help="dissipation control: stop a Newton solve as stalled (then cut back) once, "
+                 "from iteration 2w on, its residual merit has not halved over the last w iterations, in "
+                 f"{interval(0, MAX_STALL_WINDOW)} (0: off, run to --max-newton; docs/design.md §8)")
     checked(p, "--rtol", type=float, default=1e-9,
             check=lambda v: check_finite_range("rtol", v, low=1e-14, high=1e-2),
             help="Newton relative residual tolerance, in [1e-14, 1e-2]")
@@ -176,7 +188,7 @@ def solver_options(args: argparse.Namespace) -> SolverOptions:
     try:
         return SolverOptions(linear_solver=args.linear_solver, rtol=args.rtol, max_iterations=args.max_newton,
                              line_search=args.line_search, preconditioner_lag=args.pc_lag,
-                             forcing=args.krylov_forcing)
+                             forcing=args.krylov_forcing, stall_window=args.stall_window)
     except ParameterError as error:
         message = str(error)
         for field, option in (("linear_solver", "linear-solver"), ("line_search", "line-search")):

@@ -50,7 +50,8 @@ class DissipationControl:
         self.unit = unit
         self.implicit = law_dissipation is not None
         self.constraint = DissipationConstraint(load, elastic_share=1e-6 if self.implicit else 0.0)
-        self.solver = BorderedNewton(newton, load, self.constraint, tangent, max_backtracks=BACKTRACKS)
+        self.solver = BorderedNewton(newton, load, self.constraint, tangent, max_backtracks=BACKTRACKS,
+                                     stall_window=newton.options.stall_window)
         self.comm = newton.comm
         self._law = law_dissipation
         # ½ (F(u; u) − the load's own term): the stored energy of a solid whose every term is

@@ -121,11 +121,17 @@ class Run:
         except (OSError, ValueError, KeyError, TypeError) as error:   # JSONDecodeError is a ValueError
             raise ParameterError(f"restart = {str(restart)!r}: unreadable checkpoint ({error})") from None
         now = json.loads(json.dumps(self.parameters, default=json_default))
-        differ = sorted(k for k in set(now) | set(saved)
+        # a parameter the checkpoint does not record is newer than it: the state it holds does not
+        # depend on it, and the run goes on with the value it has now, like any other code change
+        added = sorted(set(now) - set(saved))
+        differ = sorted(k for k in set(saved)
                         if k not in RESTART_FREE and now.get(k) != saved.get(k))
         if differ:
             raise ParameterError(f"restart = {str(restart)!r}: its checkpoint was written with other "
                                  f"parameters ({', '.join(differ)})")
+        if added:
+            log0(self.comm, "restart: parameters newer than the checkpoint, now "
+                            + ", ".join(f"{k} = {now[k]!r}" for k in added))
         try:
             return checkpoint.load(self.parts, self.scene.space, directory)
         except (OSError, ValueError, KeyError, IndexError, TypeError) as error:

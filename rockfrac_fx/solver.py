@@ -43,6 +43,7 @@ LINEAR_SOLVERS = ("auto", "lu", "cg", "gmres")
 AUTO_DOFS = 20_000     # "auto": MUMPS below this many unknowns, GMRES + GAMG above
 LINE_SEARCHES = ("bt", "cp", "l2", "basic")
 MAX_PC_LAG = 1000      # a lag this long sets the preconditioner up once per solve
+MAX_STALL_WINDOW = 15  # 2 × 15 = 30, the default Newton iteration limit
 MAX_FORCING = 1e-2     # the loosest relative tolerance of an inexact Newton correction's Krylov solve
 _prefix_counter = itertools.count()
 
@@ -65,6 +66,11 @@ class SolverOptions:
     # most `forcing` of what the iteration must reach (an inexact Newton method); the path tangent
     # (K z = q) is solved to ksp_rtol always. 0: every solve to ksp_rtol.
     forcing: float = 0.1
+    # under dissipation control a bordered Newton solve stops as stalled (DIVERGED_LOCAL_MIN) once, from
+    # iteration 2w on, its merit (the line search's) has not halved over the last w iterations: past
+    # the peak such solves ran on to max_iterations and failed (docs/performance.md, "Stalled bordered
+    # solves"). 0: off
+    stall_window: int = 4
     line_search: str = "bt"     # PETSc SNES line search: bt, basic, l2, cp
     # Krylov solvers: set the GAMG preconditioner up at iterations 0, k, 2k, ... of a solve and reuse it
     # in between (1: every iteration; the default MAX_PC_LAG: once per solve). The Krylov solve is
@@ -79,6 +85,7 @@ class SolverOptions:
         check_choice("line_search", self.line_search, LINE_SEARCHES)
         check_int_range("preconditioner_lag", self.preconditioner_lag, 1, MAX_PC_LAG)
         check_finite_range("forcing", self.forcing, low=0.0, high=1.0)
+        check_int_range("stall_window", self.stall_window, 0, MAX_STALL_WINDOW)
 
 
 @dataclass(frozen=True)

@@ -236,3 +236,64 @@ def test_inexact_corrections_trace_the_same_path_in_fewer_krylov_iterations(comm
     np.testing.assert_allclose([r[1] for r in inexact], [r[1] for r in exact], rtol=0, atol=1e-6 * peak)
     krylov = [sum(run[i][2] for i in dissipation) for run in runs]
     assert krylov[0] < krylov[1], krylov
+
+
+def test_the_stall_test_is_a_halving_over_the_window():
+    """`stalled`: from iterate 2w on, the merit must have at least halved over the last w iterates.
+    A merit that falls by exactly 2 over every w iterates never stalls (the bound is strict; powers of
+    2 keep the ratios exact in floating point); one that falls by 1 % less does, at iterate 2w;
+    quadratic convergence never does; window 0 never does."""
+    from rockfrac_fx.bordered import stalled
+
+    for w in (1, 2, 4, 7):
+        within = [1.0 - j / (2 * w) for j in range(w)]          # any decrease inside a window
+        halving = [within[k % w] * 0.5 ** (k // w) for k in range(4 * w + 1)]
+        slower = [within[k % w] * 0.505 ** (k // w) for k in range(4 * w + 1)]
+        assert not any(stalled(halving[:k + 1], w) for k in range(len(halving)))
+        assert [k for k in range(len(slower)) if stalled(slower[:k + 1], w)][0] == 2 * w
+        assert not stalled([1.0] * (2 * w), w)            # too few iterates to judge
+        assert stalled([1.0] * (2 * w + 1), w)
+    quadratic = [10.0 ** (2 - 2 ** k) for k in range(8)]
+    assert not any(stalled(quadratic[:k + 1], 1) for k in range(len(quadratic)))
+    assert not any(stalled([1.0] * k, 0) for k in range(1, 40))
+
+
+class _Unmet:
+    """A constraint no state meets: g = 1 on the scale 1, and so stiff in μ (∂g/∂μ = 1e12) that the
+    solve barely moves the load: the merit stays at ~1 while the equilibrium converges."""
+
+    def value(self) -> float:
+        return 1.0
+
+    def gradient(self, g_u) -> float:
+        g_u.zeroEntries()
+        return 1e12
+
+    def scale(self) -> float:
+        return 1.0
+
+    def determines(self, derivative: float, g_mu: float) -> bool:
+        return True
+
+
+STALLS = [(0, 30, "DIVERGED_MAX_IT"), (2, 4, "DIVERGED_LOCAL_MIN"), (4, 8, "DIVERGED_LOCAL_MIN")]
+
+
+@pytest.mark.parametrize("window, iterations, reason", STALLS)
+def test_a_bordered_solve_that_cannot_converge_stops_when_it_stalls(window, iterations, reason, comm):
+    """A bordered solve on the bar whose constraint no state meets: with the stall test off it runs to
+    the iteration limit (30); with a window w it stops at iterate 2w, the first the test may judge,
+    as DIVERGED_LOCAL_MIN (its merit stays at ~1)."""
+    from rockfrac_fx.bordered import BorderedNewton
+
+    args = bar.parser().parse_args([*BAR, "--stall-window", "3", "--out", "unused"])
+    scene = bar.build(args, comm)
+    assert scene.path.solver.stall_window == 3         # the option reaches dissipation control
+    scene.set_load(0.3)
+    assert scene.solver.solve().converged
+    solver = BorderedNewton(scene.solver, scene.path.load, _Unmet(), stall_window=window)
+    try:
+        result = solver.solve()
+    finally:
+        solver.destroy()
+    assert (result.iterations, result.reason_name) == (iterations, reason)

@@ -883,6 +883,37 @@ def test_restart_from_another_run_is_refused(change, named, shared_tmp, comm):
     assert (source / "checkpoint" / "state.json").read_bytes() == before
 
 
+def test_a_checkpoint_older_than_a_parameter_resumes_and_one_newer_is_refused(shared_tmp, comm, capsys):
+    """A checkpoint that does not record a parameter was written before the parameter existed: the
+    restart takes the value given now and names it on rank 0. One that records a parameter this version
+    does not know is refused, naming it."""
+    from cases.sneddon_penny import main
+
+    first = Path(shared_tmp) / "restart_source_versions"
+    if not (first / "checkpoint" / "state.json").exists():
+        assert main(["--cells", "2", "--steps", "2", "--checkpoint-every", "1", "--max-steps", "1",
+                     "--out", str(first)]) == 0
+    comm.barrier()
+    state = json.loads((first / "checkpoint" / "state.json").read_text())
+    older, newer = (Path(shared_tmp) / name for name in ("restart_older", "restart_newer"))
+    if comm.rank == 0:
+        edits = ((older, lambda p: p.pop("stall_window")), (newer, lambda p: p.update(retired=1)))
+        for target, edit in edits:
+            shutil.copytree(first / "checkpoint", target / "checkpoint", dirs_exist_ok=True)
+            edited = json.loads(json.dumps(state))
+            edit(edited["parameters"])
+            (target / "checkpoint" / "state.json").write_text(json.dumps(edited))
+    comm.barrier()
+    capsys.readouterr()
+    assert main(["--cells", "2", "--steps", "2", "--restart", str(older),
+                 "--out", str(Path(shared_tmp) / "restart_older_out")]) == 0
+    said = capsys.readouterr().out
+    assert ("restart: parameters newer than the checkpoint, now stall_window = 4" in said) == (comm.rank == 0)
+    with pytest.raises(ParameterError, match=r"restart = .*other parameters \(retired\)"):
+        main(["--cells", "2", "--steps", "2", "--restart", str(newer),
+              "--out", str(Path(shared_tmp) / "restart_newer_out")])
+
+
 def test_output_outside_the_shared_directories_is_refused(monkeypatch, tmp_path):
     """Inside the root filesystem (bin/fx sets ROCKFRAC_SHARED_DIRS) an output directory the host cannot
     see is refused, naming the option and the shared directories; one inside them is accepted."""
