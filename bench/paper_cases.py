@@ -176,7 +176,7 @@ def analyse(name: str, out: Path, docs: Path) -> dict:
     grown = num["crack_area"] - num["crack_area"][0]
     result = {
         "case": name, "steps": len(rows), "completed": summary.get("completed", False),
-        "end": summary.get("end"), "wall_s": float(num["wall_s"].sum()),
+        "end": summary.get("end"), "failure": summary.get("failure"), "wall_s": float(num["wall_s"].sum()),
         "s_per_step": {"all": float(num["wall_s"].mean()),
                        **{k: float(num["wall_s"][control == k].mean()) for k in sorted(set(control))}},
         "newton_per_step": float(num["newton_iterations"].mean()),

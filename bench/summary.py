@@ -125,10 +125,12 @@ def paper_cases() -> dict:
                                   "basis": "the whole run (the sum of its steps' wall times), 2 ranks"}
         elif run["extrapolation"] is not None:
             e = run["extrapolation"]
+            stopped = ("" if not run.get("failure") else
+                       " and stopped there without converging (exit 3; the rest as if it had gone on)")
             known[run["case"]] = {
                 "wall_s": run["wall_s"] + e["wall_s"], "extrapolated": True, "lower_bound": e["lower_bound"],
-                "basis": f"the run reached step {run['steps']} in {run['wall_s']:.0f} s (2 ranks), then "
-                         f"{e['basis']}"}
+                "basis": f"the run reached step {run['steps']} in {run['wall_s']:.0f} s (2 ranks){stopped}, "
+                         f"then {e['basis']}"}
         else:
             known[run["case"]] = {
                 "wall_s": run["wall_s"], "extrapolated": True, "lower_bound": True,

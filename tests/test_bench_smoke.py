@@ -100,6 +100,24 @@ def test_paper_case_discarded_time_counts_the_rows_that_record_it(monkeypatch):
 
 
 @pytest.mark.serial
+def test_paper_case_wall_time_says_when_the_run_stopped_without_converging(monkeypatch, tmp_path):
+    """bench/summary.py's `paper_case_wall_s` of a run that stopped with exit 3: its own time plus the
+    extrapolation (100 + 20 s), extrapolated, and the basis says that it stopped; a run that stopped
+    for time (no failure) does not say so."""
+    monkeypatch.syspath_prepend(str(REPO / "bench"))
+    summary = _bench_module("summary")
+    monkeypatch.setattr(summary, "RESULTS", tmp_path)
+    extrapolation = {"wall_s": 20.0, "lower_bound": False, "basis": "the rate"}
+    run = {"case": "two_horizontal_cracks", "steps": 7, "completed": False, "end": "", "wall_s": 100.0,
+           "extrapolation": extrapolation, "failure": "step 8: no convergence"}
+    (tmp_path / "two_horizontal_cracks_paper.json").write_text(json.dumps(run))
+    known = summary.paper_cases()["two_horizontal_cracks"]
+    assert (known["wall_s"], known["extrapolated"]) == (120.0, True)
+    assert "stopped there without converging (exit 3" in known["basis"]
+    (tmp_path / "two_horizontal_cracks_paper.json").write_text(json.dumps({**run, "failure": None}))
+    assert "stopped" not in summary.paper_cases()["two_horizontal_cracks"]["basis"]
+
+
 def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
     """bench/paper_cases.py's extrapolation of a run that has not ended: on a synthetic history whose
     load fraction grows by exactly 0.005 per step from 0.4 (61 steps: λ = 0.705 at the last), 59 steps
