@@ -688,6 +688,9 @@ class LoadStepper:
                          "prescribe)")
                 continue
             if handover or (mode == DISSIPATION and at_min and mode not in switched):
+                if handover:
+                    # the failed Δλ is too large from here: load control resumes at the cut-back one
+                    self.increment = max(size * o.cutback, o.min_step)
                 self._switch(mode, out.why)
                 switched.add(mode)
                 continue

@@ -291,7 +291,8 @@ def test_an_undetermined_dissipation_step_starts_from_the_path_predictor():
 
 def test_a_load_step_that_can_hand_over_gets_the_handover_iterations():
     """Once dissipation has begun, a load step whose failure hands over to dissipation control is solved
-    in at most `handover_iterations` Newton iterations and, failing, hands over (one discarded attempt);
+    in at most `handover_iterations` Newton iterations and, failing, hands over (one discarded attempt),
+    leaving load control the cut-back Δλ for when it resumes;
     before dissipation has begun, and under displacement control, it gets the solver's default (None)
     and a failure cuts the step back."""
     def stepper(control: str, last_dissipation: float) -> tuple[LoadStepper, list]:
@@ -311,9 +312,11 @@ def test_a_load_step_that_can_hand_over_gets_the_handover_iterations():
         return s, asked
 
     s, asked = stepper("dissipation", 0.01)
+    tried = s.increment
     record = s.run(max_steps=1).records[0]
     assert asked == [7] and record.control == "dissipation" and record.discarded == 1
     assert record.cutbacks == 0
+    assert s.increment == tried * s.options.cutback      # load control resumes at the cut-back Δλ
     for control, last in (("dissipation", 0.0), ("displacement", 0.01)):
         s, asked = stepper(control, last)
         record = s.run(max_steps=1).records[0]
