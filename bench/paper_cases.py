@@ -7,8 +7,9 @@ its cost per step, its milestones beside the paper's, and its crack in the paper
 
 Each run is `cases/<case>.py --checkpoint-every 10` with the case's defaults (the paper's mesh, its step
 count and increment, dissipation or event control once cells soften) and the options `CASES` adds
-(cases 1 and 2: `--eps-b-transition 0.1`), into --runs-dir/<case>, stopped
-at the budget; a stopped run resumes with `--restart` on its directory. The analysis of a case writes
+(cases 1 and 2: `--eps-b-transition 0.1`; case 1: `--platens clamped`, as the rollers' centre pins
+shear off once the block is cut through, docs/case_two_horizontal_cracks.md), into --runs-dir/<case>,
+stopped at the budget; a stopped run resumes with `--restart` on its directory. The analysis of a case writes
 bench/results/<case>_paper.json (the run's history and summary copied to bench/results/<case>_paper/)
 and docs/case_<case>_paper.png: |reaction| against |displacement| with the first damaged cell, the
 first growth and the peak marked (and the paper's own milestones where its text gives them), beside
@@ -64,7 +65,7 @@ CASES = {
     # the paper's ε_b switch stalls Newton: case 1 at step 2,016, case 2 at step 231 (docs/case_*.md,
     # "Paper size")
     "two_horizontal_cracks": PaperCase(SEPARATION, (20, -60), section=1.0,
-                                       options=("--eps-b-transition", "0.1")),
+                                       options=("--eps-b-transition", "0.1", "--platens", "clamped")),
     "two_inclined_cracks": PaperCase(FULL_LOAD, (0, -90), options=("--eps-b-transition", "0.1")),
     "elliptical_crack": PaperCase(FULL_LOAD, (15, -60)),
     "prism_circular_crack": PaperCase(FULL_LOAD, (0, -90)),

@@ -45,10 +45,12 @@ from rockfrac_fx.case import (
     Curve,
     add_contact_arguments,
     add_path_arguments,
+    add_platens_argument,
     add_weibull_arguments,
     case_parser,
     contact,
     damage_law,
+    end_supports,
     run_case,
 )
 from rockfrac_fx.cli import checked, solver_options
@@ -74,7 +76,6 @@ E_MEAN, NU, SIGMA_C_MEAN = 73.5e9, 0.25, 50.0e6
 PAPER_MESH_SIZE = 0.0506           # meshes.gmsh_shapes: 57,181 tets (paper 57,153)
 PAPER_INCREMENT_MM = 3.55e-3
 DEFAULT_STEPS = 300
-PLATENS = ("rollers", "clamped")
 RESIDUAL_BULK = 1e-2
 
 
@@ -97,8 +98,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
     add_weibull_arguments(p, stiffness=5.0, strength=4.0)
     add_contact_arguments(p, residual_bulk=RESIDUAL_BULK)
     add_path_arguments(p, events=True)
-    checked(p, "--platens", default="rollers", check=lambda v: check_choice("platens", v, PLATENS),
-            help="end conditions: rollers (frictionless platens, pinned base vertices) or clamped")
+    add_platens_argument(p, rollers="one base vertex pinned in x and y, a second one in y")
     checked(p, "--tension-onset", default="stress",
             check=lambda v: check_choice("tension-onset", v, TENSION_ONSETS),
             help="tensile failure by the principal stress (cut-off) or by the principal strain (paper "
@@ -114,10 +114,8 @@ def parser() -> argparse.ArgumentParser:
 
 
 def supports(platens: str) -> list[Fixed]:
-    if platens == "clamped":
-        return [Fixed(Face("zmin"), (0, 1, 2)), Fixed(Face("zmax"), (0, 1))]
-    return [Fixed(Face("zmin"), (2,)), Fixed(Point((0.0, 0.0, 0.0)), (0, 1)),
-            Fixed(Point((R, 0.0, 0.0)), (1,))]
+    """The ends of `--platens`; on rollers the base vertices (0, 0, 0) and (R, 0, 0) are pinned."""
+    return end_supports(platens, [Fixed(Point((0.0, 0.0, 0.0)), (0, 1)), Fixed(Point((R, 0.0, 0.0)), (1,))])
 
 
 def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:

@@ -11,6 +11,10 @@ The paper's text gives neither the dimensions nor the flaw geometry; ours (its "
   are held in x and y against rigid motion (with even node counts a 2 × 2 patch of nodes, which also
   holds their lateral contraction locally). The scene is then symmetric under the half-turn about the
   x axis through the centre, and so is the mesh when ny + nz is even (the paper's 24 + 34 is).
+  `--platens clamped` holds both faces in x and y instead (bonded rigid platens; the same symmetry).
+  On rollers the two halves, once the offset cracks have linked, slide against each other along y and
+  only the centre patches resist it: at the paper's mesh their cells shear off last and the cut
+  halves are left free to slide (docs/case_two_horizontal_cracks.md); clamped ends cannot slide.
 Cracks grow from the four tips (mode I: cut normals along z, the most tensile principal strain of each
 fully softened cell); the flaw planes are put half a cell off the grid's node planes.
 
@@ -27,9 +31,11 @@ from meshes.box import box_mesh, grid_spacing, mid_layer
 from rockfrac_fx.case import (
     add_contact_arguments,
     add_path_arguments,
+    add_platens_argument,
     add_vmib_arguments,
     case_parser,
     contact,
+    end_supports,
     run_case,
     vmib_law,
 )
@@ -87,6 +93,7 @@ def parser() -> argparse.ArgumentParser:
             check=lambda v: check_finite_range("spacing", v, low=0.0, high=0.5, low_open=True),
             help="vertical distance between the crack planes [m], in (0, 0.5]")
     add_contact_arguments(p)
+    add_platens_argument(p, rollers="the nodes nearest the face centres held in x and y")
     add_vmib_arguments(p, paper_band=L / 33)
     add_path_arguments(p)
     return p
@@ -106,11 +113,12 @@ def build(args: argparse.Namespace, comm: MPI.Comm = MPI.COMM_WORLD) -> Scene:
 
 
 def supports(args: argparse.Namespace, params: VMIBParameters) -> tuple[list[Fixed], list[Displacement]]:
-    """The bottom held in z, the nodes nearest the centres of the bottom and top faces in x and y, the
-    top pulled along z to the total displacement of the run (steps × increment × ε_t L)."""
+    """The ends of `--platens` (on rollers the nodes nearest the centres of the bottom and top faces
+    are held in x and y), the top pulled along z to the total displacement of the run (steps ×
+    increment × ε_t L)."""
     centre = (L / 2, L / 2)
-    fixed = [Fixed(Face("zmin"), (2,)), Fixed(Point((*centre, 0.0)), (0, 1)),
-             Fixed(Point((*centre, L)), (0, 1))]
+    pins = [Fixed(Point((*centre, 0.0)), (0, 1)), Fixed(Point((*centre, L)), (0, 1))]
+    fixed = end_supports(args.platens, pins)
     return fixed, [Displacement(Face("zmax"), 2, args.steps * args.increment * params.eps_t * L)]
 
 

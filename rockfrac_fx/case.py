@@ -25,7 +25,7 @@ from rockfrac_fx import compat
 from rockfrac_fx.cli import Parser, add_common_arguments, checked, stepper_options
 from rockfrac_fx.epm.contact import ContactParameters
 from rockfrac_fx.heterogeneity import weibull_field
-from rockfrac_fx.loading import bounding_box
+from rockfrac_fx.loading import Face, Fixed, bounding_box
 from rockfrac_fx.materials.damage import Damage, DamageParameters
 from rockfrac_fx.materials.vmib import (
     ASSEMBLIES,
@@ -101,6 +101,28 @@ def add_end_force_argument(p: argparse.ArgumentParser, default: float | None, lo
             help=f"end the run (exit 0, summary.json end = separated) once {load} has fallen below this "
                  f"fraction of its peak, in [0, 1); 0: run to {full}"
                  + (f"; unset: {END_FORCE}" if default is None else ""))
+
+
+PLATENS = ("rollers", "clamped")   # the end conditions of a specimen loaded through its z faces
+
+
+def add_platens_argument(p: argparse.ArgumentParser, rollers: str) -> None:
+    """`--platens`: how a specimen loaded through its two z faces is held there. "rollers" (the
+    default): the faces hold u_z only and `rollers` says which nodes remove the rigid motions;
+    "clamped": the faces hold u_x and u_y too (bonded rigid platens: no rigid motion of either end,
+    and no sliding of one end against the other once the specimen is cut through)."""
+    checked(p, "--platens", default=PLATENS[0], check=lambda v: check_choice("platens", v, PLATENS),
+            help=f"end conditions, one of {', '.join(PLATENS)}: rollers (frictionless platens; {rollers}) "
+                 "or clamped (the z faces held in x and y too)")
+
+
+def end_supports(platens: str, pins: list[Fixed]) -> list[Fixed]:
+    """The supports of `--platens`: "clamped" holds the bottom face in x, y and z and the top face in
+    x and y (its u_z is the driven load); "rollers" holds the bottom face in z and leaves the rigid
+    motions to `pins` (nodes held in x and/or y)."""
+    if platens == "clamped":
+        return [Fixed(Face("zmin"), (0, 1, 2)), Fixed(Face("zmax"), (0, 1))]
+    return [Fixed(Face("zmin"), (2,)), *pins]
 
 
 def add_contact_arguments(p: argparse.ArgumentParser, residual_bulk: float = ContactParameters.residual_bulk

@@ -10,6 +10,7 @@ from scipy.spatial import cKDTree
 
 from cases.two_horizontal_cracks import L, main
 from meshes.box import grid_spacing, mid_layer
+from rockfrac_fx.materials.vmib import VMIBParameters
 from rockfrac_fx.output import read_crack_sections
 from rockfrac_fx.validate import ParameterError
 
@@ -90,6 +91,33 @@ def test_summary_records_the_crack_planes_it_used(run):
     requested = L / 2 + np.array([-1, 1]) * summary["parameters"]["spacing"] / 2
     assert np.all(np.abs(planes - requested) <= hz / 2 + 1e-12)
     assert planes.sum() == pytest.approx(L, abs=1e-12)
+
+
+def first_reaction(out: Path, platens: str) -> float:
+    """The reaction of one load step of 0.01 ε_t·L on `platens`: linear to ~(0.01)⁴ (the bond law's
+    departure from its tangent; the open flaws carry no contact)."""
+    assert main(["--nodes", *map(str, NODES), "--rule", "lebedev-14", "--steps", "1", "--increment", "0.01",
+                 "--control", "displacement", "--platens", platens, "--out", str(out / platens)]) == 0
+    MPI.COMM_WORLD.barrier()
+    history = np.genfromtxt(out / platens / "history.csv", delimiter=",", names=True, dtype=None,
+                            encoding=None)
+    return float(np.atleast_1d(history["force"])[-1])
+
+
+def test_clamped_platens_stiffen_the_block_within_the_uniaxial_strain_bound(shared_tmp):
+    """In the linear range the reaction is 2W/d with W the least energy over the admissible fields
+    (Clapeyron). Clamping the faces in x and y shrinks that set, and the rollers' solution (its faces
+    contract) is not in it: F_clamped > F_rollers. The field of uniaxial strain d/L with no lateral
+    motion is admissible for both, and the flaws can only lower the energy of a field: F ≤ M A d/L,
+    M = E(1 − ν)/((1 + ν)(1 − 2ν)) (lebedev-14 integrates the elastic tensor exactly). Margins: 1e-6
+    relative, far above the solver's 1e-9 and the law's ~1e-8 nonlinearity at this strain."""
+    out = Path(shared_tmp)
+    rollers, clamped = first_reaction(out, "rollers"), first_reaction(out, "clamped")
+    params = VMIBParameters()
+    modulus = params.E * (1 - params.nu) / ((1 + params.nu) * (1 - 2 * params.nu))
+    bound = modulus * L * L * (0.01 * params.eps_t * L) / L
+    assert 0 < rollers < clamped * (1 - 1e-6)
+    assert clamped < bound * (1 + 1e-6)
 
 
 @pytest.mark.parametrize("option, value, named", [("--spacing", "0.05", "spacing"),
