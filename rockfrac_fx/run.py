@@ -25,6 +25,12 @@ from rockfrac_fx.validate import EXIT_NOT_CONVERGED, ParameterError
 
 # options that may differ between a run and its restart
 RESTART_FREE = ("out", "restart", "checkpoint_every", "max_steps")
+# parameters added after checkpoints had been written, and what a checkpoint that does not record one
+# was computed with: the value that reproduces the code before the parameter existed, or ANY_VALUE
+# for a solver knob (the state does not depend on it). Adding a parameter that changes the scene or
+# the law means adding it here with the value its absence stands for.
+ANY_VALUE = None
+ADDED_PARAMETERS: dict[str, str | float | None] = {"stall_window": ANY_VALUE, "platens": "rollers"}
 # history.csv column -> StepRecord attribute
 STEP_COLUMNS = {"step": "step", "load": "load", "lambda": "fraction", "increment": "increment",
                 "control": "control", "newton_iterations": "newton_iterations",
@@ -40,6 +46,29 @@ TIMING_COLUMNS = ("wall_s", "discarded_s")
 def log0(comm, message: str) -> None:
     if comm.rank == 0:
         print(message, flush=True)
+
+
+def restart_parameters(saved: dict, now: dict, restart: str | Path) -> list[str]:
+    """The parameters of a restart newer than its checkpoint (`now`'s keys that `saved` lacks), once
+    `now` is found to continue `saved`: each recorded parameter equal, except RESTART_FREE; each newer
+    one registered in ADDED_PARAMETERS and, unless a solver knob, at the value its absence stands for.
+    Raises ParameterError naming the parameters otherwise (a recorded parameter this version does not
+    know is a difference like any other)."""
+    differ = sorted(k for k in saved if k not in RESTART_FREE and now.get(k) != saved[k])
+    if differ:
+        raise ParameterError(f"restart = {str(restart)!r}: its checkpoint was written with other "
+                             f"parameters ({', '.join(differ)})")
+    added = sorted(set(now) - set(saved))
+    unknown = [k for k in added if k not in ADDED_PARAMETERS]
+    if unknown:
+        raise ParameterError(f"restart = {str(restart)!r}: its checkpoint does not record "
+                             f"{', '.join(unknown)}, so what it was computed with is unknown")
+    changed = [k for k in added if ADDED_PARAMETERS[k] is not ANY_VALUE and now[k] != ADDED_PARAMETERS[k]]
+    if changed:
+        raise ParameterError(f"restart = {str(restart)!r}: its checkpoint predates "
+                             + ", ".join(f"{k} and was computed with {k} = {ADDED_PARAMETERS[k]!r} "
+                                         f"(now {now[k]!r})" for k in changed))
+    return added
 
 
 class Run:
@@ -121,14 +150,7 @@ class Run:
         except (OSError, ValueError, KeyError, TypeError) as error:   # JSONDecodeError is a ValueError
             raise ParameterError(f"restart = {str(restart)!r}: unreadable checkpoint ({error})") from None
         now = json.loads(json.dumps(self.parameters, default=json_default))
-        # a parameter the checkpoint does not record is newer than it: the state it holds does not
-        # depend on it, and the run goes on with the value it has now, like any other code change
-        added = sorted(set(now) - set(saved))
-        differ = sorted(k for k in set(saved)
-                        if k not in RESTART_FREE and now.get(k) != saved.get(k))
-        if differ:
-            raise ParameterError(f"restart = {str(restart)!r}: its checkpoint was written with other "
-                                 f"parameters ({', '.join(differ)})")
+        added = restart_parameters(saved, now, restart)
         if added:
             log0(self.comm, "restart: parameters newer than the checkpoint, now "
                             + ", ".join(f"{k} = {now[k]!r}" for k in added))

@@ -884,9 +884,9 @@ def test_restart_from_another_run_is_refused(change, named, shared_tmp, comm):
 
 
 def test_a_checkpoint_older_than_a_parameter_resumes_and_one_newer_is_refused(shared_tmp, comm, capsys):
-    """A checkpoint that does not record a parameter was written before the parameter existed: the
-    restart takes the value given now and names it on rank 0. One that records a parameter this version
-    does not know is refused, naming it."""
+    """A checkpoint that does not record a solver knob added since (`stall_window`) resumes with the
+    value given now, named on rank 0. One that records a parameter this version does not know is
+    refused, naming it."""
     from cases.sneddon_penny import main
 
     first = Path(shared_tmp) / "restart_source_versions"
@@ -912,6 +912,26 @@ def test_a_checkpoint_older_than_a_parameter_resumes_and_one_newer_is_refused(sh
     with pytest.raises(ParameterError, match=r"restart = .*other parameters \(retired\)"):
         main(["--cells", "2", "--steps", "2", "--restart", str(newer),
               "--out", str(Path(shared_tmp) / "restart_newer_out")])
+
+
+def test_a_parameter_newer_than_the_checkpoint_resumes_only_as_what_its_absence_stands_for():
+    """The rules of `restart_parameters`, on parameter dicts: a registered solver knob takes any value;
+    a registered scene parameter only the value the checkpoint was computed with (`platens`: the
+    rollers every case had before it); an unregistered one and a changed recorded one are refused,
+    naming it."""
+    from rockfrac_fx.run import ADDED_PARAMETERS, ANY_VALUE, restart_parameters
+
+    assert ADDED_PARAMETERS["stall_window"] is ANY_VALUE and ADDED_PARAMETERS["platens"] == "rollers"
+    saved = {"steps": 10, "out": "a"}
+    assert restart_parameters(saved, {"steps": 10, "out": "b", "stall_window": 0}, "r") == ["stall_window"]
+    assert restart_parameters(saved, {"steps": 10, "platens": "rollers"}, "r") == ["platens"]
+    with pytest.raises(ParameterError, match=r"predates platens and was computed with platens = "
+                                             r"'rollers' \(now 'clamped'\)"):
+        restart_parameters(saved, {"steps": 10, "platens": "clamped"}, "r")
+    with pytest.raises(ParameterError, match=r"does not record cells, so what it was computed with"):
+        restart_parameters(saved, {"steps": 10, "cells": 4}, "r")
+    with pytest.raises(ParameterError, match=r"other parameters \(steps\)"):
+        restart_parameters(saved, {"steps": 11}, "r")
 
 
 def test_output_outside_the_shared_directories_is_refused(monkeypatch, tmp_path):
