@@ -13,8 +13,8 @@ The paper's text gives neither the dimensions nor the flaw geometry; ours (its "
   x axis through the centre, and so is the mesh when ny + nz is even (the paper's 24 + 34 is).
   `--platens clamped` holds both faces in x and y instead (bonded rigid platens; the same symmetry).
   On rollers the two halves, once the offset cracks have linked, slide against each other along y and
-  only the centre patches resist it: at the paper's mesh their cells shear off last and the cut
-  halves are left free to slide (docs/case_two_horizontal_cracks.md); clamped ends cannot slide.
+  only the centre patches resist it: at the paper's mesh their cells are cut last, and the run stops
+  there without equilibrium (docs/case_two_horizontal_cracks.md); clamped ends cannot slide.
 Cracks grow from the four tips (mode I: cut normals along z, the most tensile principal strain of each
 fully softened cell); the flaw planes are put half a cell off the grid's node planes.
 

@@ -117,9 +117,9 @@ def add_platens_argument(p: argparse.ArgumentParser, rollers: str) -> None:
 
 
 def end_supports(platens: str, pins: list[Fixed]) -> list[Fixed]:
-    """The supports of `--platens`: "clamped" holds the bottom face in x, y and z and the top face in
-    x and y (its u_z is the driven load); "rollers" holds the bottom face in z and leaves the rigid
-    motions to `pins` (nodes held in x and/or y)."""
+    """The supports of `--platens` (one of PLATENS, checked by its parser): "clamped" holds the
+    bottom face in x, y and z and the top face in x and y (its u_z is the driven load); "rollers"
+    holds the bottom face in z and leaves the rigid motions to `pins` (nodes held in x and/or y)."""
     if platens == "clamped":
         return [Fixed(Face("zmin"), (0, 1, 2)), Fixed(Face("zmax"), (0, 1))]
     return [Fixed(Face("zmin"), (2,)), *pins]

@@ -25,12 +25,13 @@ from rockfrac_fx.validate import EXIT_NOT_CONVERGED, ParameterError
 
 # options that may differ between a run and its restart
 RESTART_FREE = ("out", "restart", "checkpoint_every", "max_steps")
-# parameters added after checkpoints had been written, and what a checkpoint that does not record one
-# was computed with: the value that reproduces the code before the parameter existed, or ANY_VALUE
-# for a solver knob (the state does not depend on it). Adding a parameter that changes the scene or
-# the law means adding it here with the value its absence stands for.
-ANY_VALUE = None
-ADDED_PARAMETERS: dict[str, str | float | None] = {"stall_window": ANY_VALUE, "platens": "rollers"}
+# Every parameter added after checkpoints had been written is registered here, or a restart from
+# such a checkpoint is refused. ADDED_KNOBS: solver knobs, whose value the state does not depend on
+# (a restart takes the value given). ADDED_PARAMETERS: scene and law parameters, with the value (in
+# JSON form) that reproduces the code before the parameter existed: the only value a checkpoint that
+# does not record it resumes with.
+ADDED_KNOBS = frozenset({"stall_window"})
+ADDED_PARAMETERS: dict[str, str | float | None] = {"platens": "rollers"}
 # history.csv column -> StepRecord attribute
 STEP_COLUMNS = {"step": "step", "load": "load", "lambda": "fraction", "increment": "increment",
                 "control": "control", "newton_iterations": "newton_iterations",
@@ -49,25 +50,28 @@ def log0(comm, message: str) -> None:
 
 
 def restart_parameters(saved: dict, now: dict, restart: str | Path) -> list[str]:
-    """The parameters of a restart newer than its checkpoint (`now`'s keys that `saved` lacks), once
-    `now` is found to continue `saved`: each recorded parameter equal, except RESTART_FREE; each newer
-    one registered in ADDED_PARAMETERS and, unless a solver knob, at the value its absence stands for.
-    Raises ParameterError naming the parameters otherwise (a recorded parameter this version does not
-    know is a difference like any other)."""
-    differ = sorted(k for k in saved if k not in RESTART_FREE and now.get(k) != saved[k])
+    """The parameters of a restart newer than its checkpoint (`now`'s keys that `saved` lacks, bar
+    RESTART_FREE), once `now` is found to continue `saved`: each recorded parameter present and equal,
+    except RESTART_FREE; each newer one an ADDED_KNOB, or in ADDED_PARAMETERS at the value its absence
+    stands for. Raises ParameterError naming the parameters otherwise."""
+    retired = sorted(k for k in saved if k not in RESTART_FREE and k not in now)
+    if retired:
+        raise ParameterError(f"restart = {str(restart)!r}: its checkpoint records {', '.join(retired)}, "
+                             "which this version does not have")
+    differ = sorted(k for k in saved if k not in RESTART_FREE and now[k] != saved[k])
     if differ:
         raise ParameterError(f"restart = {str(restart)!r}: its checkpoint was written with other "
                              f"parameters ({', '.join(differ)})")
-    added = sorted(set(now) - set(saved))
-    unknown = [k for k in added if k not in ADDED_PARAMETERS]
+    added = sorted(set(now) - set(saved) - set(RESTART_FREE))
+    unknown = [k for k in added if k not in ADDED_KNOBS and k not in ADDED_PARAMETERS]
     if unknown:
         raise ParameterError(f"restart = {str(restart)!r}: its checkpoint does not record "
                              f"{', '.join(unknown)}, so what it was computed with is unknown")
-    changed = [k for k in added if ADDED_PARAMETERS[k] is not ANY_VALUE and now[k] != ADDED_PARAMETERS[k]]
+    changed = [k for k in added if k in ADDED_PARAMETERS and now[k] != ADDED_PARAMETERS[k]]
     if changed:
-        raise ParameterError(f"restart = {str(restart)!r}: its checkpoint predates "
-                             + ", ".join(f"{k} and was computed with {k} = {ADDED_PARAMETERS[k]!r} "
-                                         f"(now {now[k]!r})" for k in changed))
+        raise ParameterError(f"restart = {str(restart)!r}: its checkpoint predates {', '.join(changed)} "
+                             "and was computed with "
+                             + ", ".join(f"{k} = {ADDED_PARAMETERS[k]!r} (now {now[k]!r})" for k in changed))
     return added
 
 

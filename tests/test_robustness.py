@@ -909,7 +909,7 @@ def test_a_checkpoint_older_than_a_parameter_resumes_and_one_newer_is_refused(sh
                  "--out", str(Path(shared_tmp) / "restart_older_out")]) == 0
     said = capsys.readouterr().out
     assert ("restart: parameters newer than the checkpoint, now stall_window = 4" in said) == (comm.rank == 0)
-    with pytest.raises(ParameterError, match=r"restart = .*other parameters \(retired\)"):
+    with pytest.raises(ParameterError, match=r"restart = .*records retired, which this version does not"):
         main(["--cells", "2", "--steps", "2", "--restart", str(newer),
               "--out", str(Path(shared_tmp) / "restart_newer_out")])
 
@@ -917,21 +917,28 @@ def test_a_checkpoint_older_than_a_parameter_resumes_and_one_newer_is_refused(sh
 def test_a_parameter_newer_than_the_checkpoint_resumes_only_as_what_its_absence_stands_for():
     """The rules of `restart_parameters`, on parameter dicts: a registered solver knob takes any value;
     a registered scene parameter only the value the checkpoint was computed with (`platens`: the
-    rollers every case had before it); an unregistered one and a changed recorded one are refused,
-    naming it."""
-    from rockfrac_fx.run import ADDED_PARAMETERS, ANY_VALUE, restart_parameters
+    rollers case 1 had before it, which is still its default); a free option may be absent from
+    either side; an unregistered newer one, a changed recorded one and a retired one (even one
+    recorded as None) are refused, naming them."""
+    from cases.two_horizontal_cracks import parser as case_1_parser
+    from rockfrac_fx.run import ADDED_KNOBS, ADDED_PARAMETERS, restart_parameters
 
-    assert ADDED_PARAMETERS["stall_window"] is ANY_VALUE and ADDED_PARAMETERS["platens"] == "rollers"
+    assert "stall_window" in ADDED_KNOBS
+    assert ADDED_PARAMETERS["platens"] == case_1_parser().get_default("platens") == "rollers"
     saved = {"steps": 10, "out": "a"}
     assert restart_parameters(saved, {"steps": 10, "out": "b", "stall_window": 0}, "r") == ["stall_window"]
     assert restart_parameters(saved, {"steps": 10, "platens": "rollers"}, "r") == ["platens"]
+    assert restart_parameters(saved, {"steps": 10, "out": "b", "max_steps": 3}, "r") == []
+    assert restart_parameters({"steps": 10, "max_steps": 3}, {"steps": 10}, "r") == []
     with pytest.raises(ParameterError, match=r"predates platens and was computed with platens = "
                                              r"'rollers' \(now 'clamped'\)"):
         restart_parameters(saved, {"steps": 10, "platens": "clamped"}, "r")
     with pytest.raises(ParameterError, match=r"does not record cells, so what it was computed with"):
         restart_parameters(saved, {"steps": 10, "cells": 4}, "r")
-    with pytest.raises(ParameterError, match=r"other parameters \(steps\)"):
-        restart_parameters(saved, {"steps": 11}, "r")
+    with pytest.raises(ParameterError, match=r"other parameters \(cells, steps\)"):
+        restart_parameters({"steps": 10, "cells": 4}, {"steps": 11, "cells": 5}, "r")
+    with pytest.raises(ParameterError, match=r"records friction, which this version does not have"):
+        restart_parameters({"steps": 10, "friction": None}, {"steps": 10}, "r")
 
 
 def test_output_outside_the_shared_directories_is_refused(monkeypatch, tmp_path):
