@@ -7,8 +7,8 @@ its cost per step, its milestones beside the paper's, and its crack in the paper
 
 Each run is `cases/<case>.py --checkpoint-every 10` with the case's defaults (the paper's mesh, its step
 count and increment, dissipation or event control once cells soften) and the options `CASES` adds
-(cases 1 and 2: `--eps-b-transition 0.1`; case 1: `--platens clamped`, as the rollers' centre pins
-shear off once the block is cut through, docs/case_two_horizontal_cracks.md), into --runs-dir/<case>,
+(cases 1 and 2: `--eps-b-transition 0.1`; case 1: `--platens clamped`, as on rollers the cut halves
+slide against the centre pins and stop the run, docs/case_two_horizontal_cracks.md), into --runs-dir/<case>,
 stopped at the budget; a stopped run resumes with `--restart` on its directory. The analysis of a case writes
 bench/results/<case>_paper.json (the run's history and summary copied to bench/results/<case>_paper/)
 and docs/case_<case>_paper.png: |reaction| against |displacement| with the first damaged cell, the
