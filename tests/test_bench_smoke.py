@@ -1,7 +1,8 @@
 """Smoke tests of the sphere-rule and VMIB-assembly benchmarks (`bench/sphere_rules.py --quick` and
 `bench/vmib_assembly.py --quick` into a temporary directory), and the extrapolation of the paper-size
 runs (`bench/paper_cases.py`) and the hydraulic paper runs' comparison on synthetic histories, the
-crack panel's projection, and the scenes of `bench/crack_band_peaks.py`'s meshes.
+crack panel's projection, the placing of grown sections round a flaw's rim (`bench/flaw_rim.py`), and
+the scenes of `bench/crack_band_peaks.py`'s meshes.
 
 Serial only (it times assemblies; the assembly bench compiles forms with a fresh JIT cache); ~15-30 s
 once the point laws of its three small rules are in the JIT cache.
@@ -169,6 +170,35 @@ def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
                             end_force=0.01)
     assert ext["steps_to_end"] == pytest.approx(43.5, rel=1e-9)
     assert "fall of the reaction" in ext["basis"]
+
+
+@pytest.mark.serial
+def test_flaw_rim_places_sections_in_the_flaws_frame(monkeypatch):
+    """bench/flaw_rim.py on a synthetic crack: an elliptical flaw (a = 0.2 m down a 45° dip, b = 0.15 m
+    along y) as a fan of triangles whose rim points are spaced evenly in angle, so the vertices' centroid
+    is the ellipse's centre and their extents are a and b; and two grown triangles centred 1.1 a beyond
+    the upper tip on a vertical plane and 1.2 b beyond the +y side tip, 0.01 m off the flaw's plane.
+    Their placement (s/a, t/b, h, θ, normal) is the construction's to round-off (1e-12: a few products
+    of numbers of order one)."""
+    monkeypatch.syspath_prepend(str(REPO / "bench"))
+    rim = _bench_module("flaw_rim")
+    centre, a, b = np.array([0.49, 0.5, 0.51]), 0.2, 0.15
+    dip, strike = np.array([-1.0, 0.0, 1.0]) / np.sqrt(2.0), np.array([0.0, 1.0, 0.0])
+    normal = np.cross(strike, dip)
+    phi = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+    edge = centre + a * np.cos(phi)[:, None] * dip + b * np.sin(phi)[:, None] * strike
+    flaw = [np.array([centre, edge[k], edge[(k + 1) % 24]]) for k in range(24)]
+    spokes = np.array([[0.0, 1.0, 0.0], [0.0, -0.5, 0.75**0.5], [0.0, -0.5, -(0.75**0.5)]])  # sum to 0
+    upper = centre + 1.1 * a * dip + 0.01 * spokes               # on the plane x = const: normal x
+    side = centre + 1.2 * b * strike + 0.01 * normal + 0.01 * spokes[:, [1, 0, 2]]     # plane y = const
+    frame, rows = rim.rim_positions([side, *flaw, upper], np.array([9, *[0] * 24, 5]))
+    np.testing.assert_allclose(frame["centre"], centre, atol=1e-12)
+    np.testing.assert_allclose([frame["a"], frame["b"]], [a, b], atol=1e-12)
+    np.testing.assert_allclose(rows[:, 0], [5, 9])                        # sorted by step
+    np.testing.assert_allclose(rows[0, 1:5], [1.1, 0.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(rows[0, 5:], [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(rows[1, 1:5], [0.0, 1.2, 0.01, 90.0], atol=1e-12)
+    np.testing.assert_allclose(np.abs(rows[1, 5:]), [0.0, 1.0, 0.0], atol=1e-12)  # n_x = 0: either sign
 
 
 @pytest.mark.serial
