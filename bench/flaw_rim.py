@@ -29,7 +29,10 @@ SECTORS = ("upper tip, |θ| < 30°", "30° ≤ |θ| < 60°", "side tips, 60° �
 def rim_positions(polygons: list[np.ndarray], steps: np.ndarray) -> tuple[dict, np.ndarray]:
     """(the flaw's frame, one row per grown section sorted by step: step, s/a, t/b, h, θ [deg],
     n_x, n_y, n_z)."""
-    flaw = np.vstack([p for p, s in zip(polygons, steps, strict=True) if s <= 0])
+    flaws = [p for p, s in zip(polygons, steps, strict=True) if s <= 0]
+    if not flaws:
+        raise ValueError("the crack file has no flaw sections (step ≤ 0) to take the frame from")
+    flaw = np.vstack(flaws)
     centre = flaw.mean(axis=0)
     dip, strike, _ = np.linalg.svd(flaw - centre)[2]
     dip, strike = dip * np.sign(dip[2]), strike * np.sign(strike[1])
