@@ -35,7 +35,7 @@ def rim_positions(polygons: list[np.ndarray], steps: np.ndarray) -> tuple[dict, 
     flaw = np.vstack(flaws)
     centre = flaw.mean(axis=0)
     dip, strike, _ = np.linalg.svd(flaw - centre)[2]
-    dip, strike = dip * np.sign(dip[2]), strike * np.sign(strike[1])
+    dip, strike = (dip if dip[2] >= 0 else -dip), (strike if strike[1] >= 0 else -strike)
     normal = np.cross(strike, dip)
     a, b = np.abs((flaw - centre) @ dip).max(), np.abs((flaw - centre) @ strike).max()
     rows = []
