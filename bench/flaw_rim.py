@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 from paper_runs import polygons_and_steps
 
+from rockfrac_fx.output import section_frames
+
 EDGES = (30.0, 60.0, 120.0, 150.0)     # |θ| [deg] between the sectors of the rim
 SECTORS = ("upper tip, |θ| < 30°", "30° ≤ |θ| < 60°", "side tips, 60° ≤ |θ| < 120°", "120° ≤ |θ| < 150°",
            "lower tip, |θ| ≥ 150°")
@@ -38,16 +40,13 @@ def rim_positions(polygons: list[np.ndarray], steps: np.ndarray) -> tuple[dict, 
     dip, strike = (dip if dip[2] >= 0 else -dip), (strike if strike[1] >= 0 else -strike)
     normal = np.cross(strike, dip)
     a, b = np.abs((flaw - centre) @ dip).max(), np.abs((flaw - centre) @ strike).max()
-    rows = []
-    for p, s in zip(polygons, steps, strict=True):
-        if s <= 0:
-            continue
-        d = p.mean(axis=0) - centre
-        n = np.cross(p[1] - p[0], p[2] - p[0])
-        n *= (1.0 if n[0] >= 0 else -1.0) / np.linalg.norm(n)
-        u, v = d @ dip / a, d @ strike / b
-        rows.append((s, u, v, d @ normal, np.degrees(np.arctan2(v, u)), *n))
-    rows = np.array(rows).reshape(-1, 8)
+    grown = np.asarray(steps) > 0
+    centroids, normals = section_frames([p for p, g in zip(polygons, grown, strict=True) if g])
+    d = centroids - centre
+    u, v = d @ dip / a, d @ strike / b
+    normals *= np.where(normals[:, :1] >= 0, 1.0, -1.0)
+    rows = np.column_stack([np.asarray(steps)[grown], u, v, d @ normal, np.degrees(np.arctan2(v, u)),
+                            normals])
     frame = {"centre": centre, "dip": dip, "strike": strike, "normal": normal, "a": a, "b": b}
     return frame, rows[np.argsort(rows[:, 0], kind="stable")]
 

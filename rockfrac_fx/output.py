@@ -290,11 +290,18 @@ def read_crack_polygons(path: str | os.PathLike) -> tuple[list[np.ndarray], np.n
     return polygons, None if steps is None else np.asarray(steps)
 
 
-def read_crack_sections(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Centroids (k, 3) and unit normals (k, 3) of the sections in a crack_NNNN.vtp (post-processing)."""
+def section_frames(polygons: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids (k, 3) (the corners' mean) and unit normals (k, 3) (from the first three corners, in
+    their order) of planar section polygons."""
     centroids, normals = [], []
-    for corners in read_crack_polygons(path)[0]:
+    for corners in polygons:
         normal = np.cross(corners[1] - corners[0], corners[2] - corners[0])
         centroids.append(corners.mean(axis=0))
         normals.append(normal / np.linalg.norm(normal))
     return np.reshape(centroids, (-1, 3)), np.reshape(normals, (-1, 3))
+
+
+def read_crack_sections(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids (k, 3) and unit normals (k, 3) of the sections in a crack_NNNN.vtp (post-processing;
+    `section_frames`)."""
+    return section_frames(read_crack_polygons(path)[0])
