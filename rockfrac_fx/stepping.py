@@ -23,7 +23,8 @@ Dissipation control (`StepperOptions.control = "dissipation"`) starts in load co
 dissipation control when a step dissipates `switch_fraction` of its work or, once dissipation has begun,
 a load step fails (such a load step gets `handover_iterations` Newton iterations, not the solver's
 default: past the peak the load steps that converge need few); back when λ grows while a step dissipates
-under `reload_fraction` of its work, or the state is elastic (elastic reloading dissipates nothing, so
+under `reload_fraction` of its work (after a handover: only once λ has passed the load that load control
+failed to reach), or the state is elastic (elastic reloading dissipates nothing, so
 dissipation control cannot run there; a committed state that only looks elastic after a dissipation
 step, where the path turns through the secant's direction, is first retried from the path predictor,
 `_predict_path`, from which every dissipation step after a clean one starts too); and falls back to the
@@ -349,6 +350,9 @@ class LoadStepper:
         self.path_direction: np.ndarray | None = None   # the path predictor: u's change over the last
         self.path_step = 0.0                            # dissipation step, its Δλ ...
         self.path_amount = 0.0                          # ... and its Δτ
+        self.failed_load: float | None = None   # the λ a load step failed to reach when it handed over
+        #                                         to the dissipation phase under way (None: the phase
+        #                                         began by the switch_fraction rule)
 
     # Stateful -----------------------------------------------------------------------------------
     def state(self) -> State:
@@ -360,7 +364,7 @@ class LoadStepper:
                      values={"fraction": self.fraction, "step": self.step, "increment": self.increment,
                              "mode": self.mode, "amount": self.amount, "first_amount": self.first_amount,
                              "dissipated": self.dissipated, "last_dissipation": self.last_dissipation,
-                             "peak_force": self.peak_force,
+                             "peak_force": self.peak_force, "failed_load": self.failed_load,
                              "predictor_step": self.direction_step if self.direction is not None else None,
                              "path_predictor": None if self.path_direction is None else
                              [self.path_step, self.path_amount]})
@@ -371,6 +375,7 @@ class LoadStepper:
         self.mode, self.amount, self.first_amount = v["mode"], v["amount"], v["first_amount"]
         self.dissipated, self.peak_force = float(v["dissipated"]), float(v["peak_force"])
         self.last_dissipation = float(v["last_dissipation"])
+        self.failed_load = None if v["failed_load"] is None else float(v["failed_load"])
         self.direction = None
         if v["predictor_step"] is not None:
             self.direction = state.nodes["predictor"].reshape(-1).copy()
@@ -519,13 +524,18 @@ class LoadStepper:
         only where the fixed load has no equilibrium. A fixed-load re-solve that diverges is retried,
         from the state before it, with the secant iterations of the jump (full steps: where a line search
         stalls on the kinks of penalty contact they go through) for a staggered law and under
-        `last_resort` (the settle of a load step that phase 3 forced through, as the jump itself was)."""
+        `last_resort` (the settle of a load step that phase 3 forced through, as the jump itself was).
+        Under `last_resort` with dissipation control on, a fixed-load re-solve that fails that way too
+        falls back to the prescribed release, as under dissipation control: the forced step is at a
+        snap-back, where the fixed load the cut weakened may have no equilibrium (the elliptical crack
+        at the paper's mesh stopped so, docs/design.md §8)."""
         p, o = self.problem, self.options
         out = _Outcome(True)
         by_dissipation = mode in (DISSIPATION, EVENT)
         staggered = by_dissipation and not p.path.implicit
+        releases = by_dissipation or (last_resort and o.control == "dissipation" and pair is not None)
         while True:
-            stored = p.path.energy() if by_dissipation else 0.0
+            stored = p.path.energy() if releases else 0.0
             p.hooks.commit()
             if out.passes == o.max_post_step_passes:
                 out.notes.append(f"post-step loop reached its bound of {out.passes} passes: the state may "
@@ -548,7 +558,7 @@ class LoadStepper:
                 if not solved.ok and (last_resort or staggered) and o.jump_iterations > 0:
                     p.u.x.array[:] = before
                     solved = solved.then(self._solve(p.solver, o.jump_iterations, secant=True))
-            if by_dissipation and (solved is None or not solved.ok):
+            if releases and (solved is None or not solved.ok):
                 if solved is not None:              # back to the state before the fixed-load re-solve
                     p.u.x.array[:] = before
                     p.set_load(lam)
@@ -689,8 +699,10 @@ class LoadStepper:
                 continue
             if handover or (mode == DISSIPATION and at_min and mode not in switched):
                 if handover:
-                    # the failed Δλ is too large from here: load control resumes at the cut-back one
+                    # the failed Δλ is too large from here: load control resumes at the cut-back one,
+                    # and not before the path has passed the load it failed to reach
                     self.increment = max(size * o.cutback, o.min_step)
+                    self.failed_load = self.fraction + size
                 self._switch(mode, out.why)
                 switched.add(mode)
                 continue
@@ -760,7 +772,8 @@ class LoadStepper:
         """After a converged step: the next increment and mode. The mode switches on the share of the
         step's work it dissipated, ΔD/ΔW = ½ (1 − tangent/secant stiffness) for a secant-unloading
         structure: to dissipation control at `switch_fraction`, back at `reload_fraction` (and λ
-        growing): a hysteresis, so that the modes do not alternate; on the switch Δτ is the step's
+        growing; after a handover, λ past the load that failed: `_passed_failed_load`): a hysteresis,
+        so that the modes do not alternate; on the switch Δτ is the step's
         dissipation, or the Δτ the last dissipation phase left where that is smaller. Event control
         has no increment and follows reloading too: it keeps the load step for when it hands over, and
         its mode."""
@@ -778,6 +791,7 @@ class LoadStepper:
             if o.control == "dissipation" and dissipation > 0 and share >= o.switch_fraction:
                 # back in dissipation control, Δτ resumes where the last dissipation phase left it
                 amount = dissipation if self.amount is None else min(dissipation, self.amount)
+                self.failed_load = None
                 self._to_dissipation(amount, f"the step dissipated {dissipation:.4g} J, {share:.2g} of "
                                              "its work")
             return
@@ -786,10 +800,18 @@ class LoadStepper:
             factor = min(factor, o.max_step / abs(increment))
         amount = min(self.amount * factor, o.max_stored_share * self.problem.path.energy())
         self.amount = max(amount, o.min_dissipation * self.first_amount)
-        if increment > 0.0 and share <= o.reload_fraction:
+        if increment > 0.0 and share <= o.reload_fraction and self._passed_failed_load():
             self.mode = LOAD
             self.log(f"step {self.step}: back to load control (λ grows and the step dissipated {share:.2g} "
                      "of its work: elastic reloading)")
+
+    def _passed_failed_load(self) -> bool:
+        """Whether λ has passed the load that load control failed to reach when it handed over to this
+        dissipation phase (or the phase began without a failure). Before, a step that dissipates little
+        is no sign that load control can go on: it would be asked for that load again (the elliptical
+        crack at the paper's mesh: load steps failing at the smallest Δλ, one a step, between dissipation
+        steps of 1e-7 J that each found 'elastic reloading', docs/design.md §8)."""
+        return self.failed_load is None or self.problem.load_fraction() > self.failed_load
 
     def _separated(self, pair: tuple[float, float]) -> bool:
         """Whether the reaction of the work pair has fallen below end_force_fraction of its peak."""

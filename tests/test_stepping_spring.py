@@ -12,6 +12,10 @@ Before that fallback, the re-solve is retried with full (secant) steps.
 `SofteningPath` is a one-dof implicit law under dissipation control whose committed state can be made
 not to determine λ (the bordered solve stops at once): the step must start again from the path
 predictor.
+
+`Brittle` is a one-dof implicit solid with no equilibrium past a limit load until a cell is broken
+explicitly, whose cut then leaves the fixed load without one: the settle of the forced step must fall
+back to the release prescribed under dissipation control.
 """
 
 import re
@@ -316,7 +320,8 @@ def test_a_load_step_that_can_hand_over_gets_the_handover_iterations():
     record = s.run(max_steps=1).records[0]
     assert asked == [7] and record.control == "dissipation" and record.discarded == 1
     assert record.cutbacks == 0
-    assert s.increment == tried * s.options.cutback      # load control resumes at the cut-back Δλ
+    assert s.increment == tried * s.options.cutback      # load control resumes at the cut-back Δλ ...
+    assert s.failed_load == 0.5 + tried                  # ... once λ has passed the load that failed
     for control, last in (("dissipation", 0.0), ("displacement", 0.01)):
         s, asked = stepper(control, last)
         record = s.run(max_steps=1).records[0]
@@ -343,8 +348,24 @@ def test_dissipation_control_is_re_entered_at_the_last_phases_step():
     stepper._adapt(load_step, 0.01, work=1.0)           # share 0.02 >= switch_fraction 0.01
     assert (stepper.mode, stepper.amount, stepper.first_amount) == ("dissipation", 0.02, 0.02)
     stepper.mode, stepper.amount = "load", 0.005         # a phase left Δτ = 0.005, then reloading
+    stepper.failed_load = 0.9                            # ... after a handover's failed load
     stepper._adapt(load_step, 0.01, work=1.0)
     assert (stepper.mode, stepper.amount, stepper.first_amount) == ("dissipation", 0.005, 0.02)
+    assert stepper.failed_load is None                   # this phase began without a failure
+
+
+def test_load_control_resumes_only_past_the_load_that_handed_over():
+    """A dissipation step that dissipates under reload_fraction of its work while λ grows returns to
+    load control, unless the phase began with a load step that failed at a load λ has not passed yet:
+    that step would be asked for the same load again. λ 0.55 and 0.61 on either side of 0.6."""
+    path = SofteningPath()
+    stepper = LoadStepper(path, StepperOptions(control="dissipation", adapt=False))
+    quiet = _Step(_Outcome(True, dissipation=1e-6, result=result(True)), 0, False, "dissipation", 1)
+    for failed, lam, mode in ((0.6, 0.55, "dissipation"), (0.6, 0.61, "load"), (None, 0.55, "load")):
+        stepper.mode, stepper.amount, stepper.first_amount = "dissipation", 0.1, 0.1
+        stepper.failed_load, path.lam = failed, lam
+        stepper._adapt(quiet, 0.01, work=1.0)             # share 1e-6 <= reload_fraction 0.001
+        assert stepper.mode == mode, (failed, lam)
 
 
 def test_the_progress_line_paces_a_run_by_its_load_up_to_its_peak_only():
@@ -364,3 +385,106 @@ def test_the_progress_line_paces_a_run_by_its_load_up_to_its_peak_only():
             assert all(re.search(r"ETA +\d+\.\d s$", line) for line in progress), lines
         else:
             assert all(line.endswith("ETA — (past the peak)") for line in progress), lines
+
+
+LIMIT = 0.5      # Brittle: the load beyond which it has no equilibrium until a cell is broken
+
+
+@dataclass
+class Brittle:
+    """A one-dof implicit solid driven by its displacement u = λ (reaction k u, stored energy ½ k u²):
+    the load solve converges up to λ = LIMIT, beyond only once `force` has broken its cell, and not at
+    all after `post_step` has cut it (k → k/4); the dissipation solve lands on the λ its constraint
+    ½ (a₀ λ − b₀ k λ) = Δτ fixes for the secant solid k λ, and records Δτ."""
+
+    k: float = 1.0
+    lam: float = LIMIT
+    broken: bool = False
+    cut: bool = False
+    amounts: list = field(default_factory=list)
+    start: tuple = (0.0, 0.0)
+    key: str = "brittle"
+    predictable: bool = False
+    u: SimpleNamespace = field(default_factory=lambda: SimpleNamespace(
+        x=SimpleNamespace(array=np.full(1, LIMIT)),
+        function_space=SimpleNamespace(dofmap=SimpleNamespace(index_map_bs=1))))
+
+    def __post_init__(self):
+        self.solver = SimpleNamespace(solve=self._fixed)
+        self.path = SimpleNamespace(implicit=True, work=self.work, energy=self.energy, begin=self._begin,
+                                    law_dissipation=lambda: 0.0,
+                                    solver=SimpleNamespace(solve=self._released, undetermined=False))
+        self.hooks, self.events, self.stateful = self, None, [self]
+
+    def set_load(self, fraction: float) -> None:
+        self.lam = fraction
+        self.u.x.array[:] = fraction
+
+    def load_fraction(self) -> float:
+        return self.lam
+
+    def work(self) -> tuple[float, float]:
+        return self.k * self.lam, self.lam
+
+    def energy(self) -> float:
+        return 0.5 * self.k * self.lam ** 2
+
+    def _fixed(self, max_iterations=None, secant=False) -> SolveResult:
+        return result(not self.cut and (self.lam <= LIMIT or self.broken))
+
+    def _begin(self, amount: float, start) -> None:
+        self.amounts.append(amount)
+        self.start = start
+
+    def _released(self, max_iterations=None, secant=False) -> SolveResult:
+        a0, b0 = self.start
+        self.set_load(2 * self.amounts[-1] / (a0 - b0 * self.k))
+        return result(True)
+
+    def accept(self):
+        return True, ""
+
+    def commit(self) -> None:
+        pass
+
+    def post_step(self) -> int:
+        if self.broken and not self.cut:
+            self.cut, self.k = True, 0.25 * self.k
+            return 1
+        return 0
+
+    def force(self) -> int:
+        if self.broken:
+            return 0
+        self.broken = True
+        return 1
+
+    def state(self) -> State:
+        return State(values={"k": self.k, "lam": self.lam, "broken": self.broken, "cut": self.cut})
+
+    def restore_state(self, state: State) -> None:
+        v = state.values
+        self.k, self.broken, self.cut = v["k"], v["broken"], v["cut"]
+        self.set_load(v["lam"])
+
+
+def test_the_settle_of_a_forced_step_falls_back_to_the_prescribed_release():
+    """Load control fails past the limit at its smallest step; phase 3 breaks the cell and converges at
+    λ₁ = 0.6; its cut leaves the fixed load without equilibrium (Newton and full steps fail). With
+    dissipation control on, the settle prescribes the cut's release, ½ λ₁² (k − k/4) = 3/8 λ₁², from
+    the state before it, and the forced step is kept (unstable) at the λ that release fixes, λ₁ for
+    this secant solid (2 · 3/8 λ₁² / (λ₁ − λ₁/4)); under displacement control the step fails as before.
+    Once-rounded values, to 1e-12."""
+    options = dict(initial_step=0.1, min_step=0.1, max_step=0.1, max_forced_breaks=1)
+    brittle = Brittle()
+    report = LoadStepper(brittle, StepperOptions(control="dissipation", **options)).run(max_steps=1)
+    assert report.records, report.failure
+    record = report.records[0]
+    assert record.unstable and record.changes == 1 and record.control == "load"
+    assert brittle.amounts == pytest.approx([3 / 8 * 0.6 ** 2], rel=1e-12)
+    assert record.fraction == pytest.approx(0.6, rel=1e-12) and brittle.k == 0.25
+
+    brittle = Brittle()
+    report = LoadStepper(brittle, StepperOptions(control="displacement", **options)).run(max_steps=1)
+    assert not report.records and "the re-solve after cutting 1 cells" in report.failure
+    assert brittle.amounts == [] and brittle.k == 1.0        # rolled back
