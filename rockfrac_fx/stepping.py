@@ -697,8 +697,9 @@ class LoadStepper:
                 self.log(f"step {self.step + 1}: load control (the state is elastic: no dissipation to "
                          "prescribe)")
                 continue
-            if handover or (mode == DISSIPATION and at_min and mode not in switched):
-                if handover:
+            hands_back = handover and DISSIPATION not in switched
+            if hands_back or (mode == DISSIPATION and at_min and mode not in switched):
+                if hands_back:
                     # the failed Δλ is too large from here: load control resumes at the cut-back one,
                     # and not before the path has passed the load it failed to reach
                     self.increment = max(size * o.cutback, o.min_step)
@@ -746,8 +747,10 @@ class LoadStepper:
         return head + f"the recovery reached load fraction {reached:.6g} ({done}), but {out.why}"
 
     def _hands_over(self, mode: str, switched: set[str]) -> bool:
-        """Whether a failed load attempt of this step would hand over to dissipation control: once
-        dissipation has begun, at most once a step."""
+        """Whether a load attempt of this step gets `handover_iterations` and, failing, hands over to
+        dissipation control: once dissipation has begun, at most once a step; where dissipation control
+        has already failed at its smallest Δτ in this step, it does not hand back (that attempt would be
+        repeated as it was) but cuts back, or goes to the last resort at the smallest Δλ."""
         return (self.options.control == "dissipation" and mode == LOAD and LOAD not in switched
                 and self.last_dissipation > 0.0)
 

@@ -488,3 +488,29 @@ def test_the_settle_of_a_forced_step_falls_back_to_the_prescribed_release():
     report = LoadStepper(brittle, StepperOptions(control="displacement", **options)).run(max_steps=1)
     assert not report.records and "the re-solve after cutting 1 cells" in report.failure
     assert brittle.amounts == [] and brittle.k == 1.0        # rolled back
+
+
+def test_a_dissipation_attempt_that_failed_at_its_floor_is_not_repeated_in_the_step():
+    """Dissipation control fails at its smallest Δτ, then load control at its smallest Δλ: the step goes
+    to the last resort (here the jump, which fails too) without handing back to the dissipation attempt
+    that already failed. The load attempt keeps the handover cap: it is past the peak."""
+    path = SofteningPath(stuck=())
+    asked, dissipation_solves = [], []
+
+    def load_solve(max_iterations=None, secant=False):
+        asked.append(max_iterations)
+        return result(False)
+
+    def dissipation_solve(max_iterations=None, secant=False):
+        dissipation_solves.append(max_iterations)
+        return result(False)
+
+    path.solver = SimpleNamespace(solve=load_solve)
+    path.path.solver = SimpleNamespace(solve=dissipation_solve, undetermined=False)
+    s = dissipating(path, min_step=0.1, initial_step=0.1, handover_iterations=7, min_dissipation=1.0,
+                    jump_iterations=9)
+    s.last_dissipation = 0.125
+    report = s.run(max_steps=1)
+    assert not report.records and "jump ahead did not converge" in report.failure
+    assert len(dissipation_solves) == 1
+    assert asked == [7, 9]                  # the capped load attempt, then the jump's secant iterations
