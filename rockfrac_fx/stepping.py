@@ -562,8 +562,12 @@ class LoadStepper:
                 if solved is not None:              # back to the state before the fixed-load re-solve
                     p.u.x.array[:] = before
                     p.set_load(lam)
-                p.path.begin(max(stored - p.path.energy() + jump, 0.0), shifted)
+                release = max(stored - p.path.energy() + jump, 0.0)
+                p.path.begin(release, shifted)
                 retry = self._solve(p.path.solver)
+                if solved is not None and retry.ok:
+                    retry.notes.append(f"no equilibrium at the load after cutting {n} cells: released "
+                                       f"{release:.4g} J, λ {lam:.6g} -> {p.load_fraction():.6g}")
                 solved = retry if solved is None else solved.then(retry)
                 if solved.ok and not p.load_fraction() > COLLAPSED * lam:
                     # a release small against the stored energy leaves the constraint satisfied by
@@ -577,6 +581,7 @@ class LoadStepper:
             if not solved.ok:
                 out.ok, out.why = False, f"the re-solve after cutting {n} cells: {solved.why}"
                 return out
+            out.notes += solved.notes
             if pair is not None:
                 new = p.work()
                 out.dissipation += dissipated(shifted, new) - jump
@@ -739,7 +744,8 @@ class LoadStepper:
             rec.dissipation = dissipated(start, pair)
         out = rec.then(self._settle(LOAD, pair, last_resort=True))
         if out.ok:
-            out.notes = [f"unstable: {why} at the minimum step; " + "; ".join(rec.notes)] + out.notes[1:]
+            out.notes = ([f"unstable: {why} at the minimum step; " + "; ".join(rec.notes)]
+                         + out.notes[len(rec.notes):])
             self.log(f"step {self.step + 1}: {out.notes[0]}")
             return _Step(out, cutbacks, True, LOAD, rec.iterations)
         rollback(self.problem.stateful, saved)

@@ -483,6 +483,7 @@ def test_the_settle_of_a_forced_step_falls_back_to_the_prescribed_release():
     assert record.unstable and record.changes == 1 and record.control == "load"
     assert brittle.amounts == pytest.approx([3 / 8 * 0.6 ** 2], rel=1e-12)
     assert record.fraction == pytest.approx(0.6, rel=1e-12) and brittle.k == 0.25
+    assert "no equilibrium at the load after cutting 1 cells: released 0.135 J" in record.note
 
     brittle = Brittle()
     report = LoadStepper(brittle, StepperOptions(control="displacement", **options)).run(max_steps=1)
