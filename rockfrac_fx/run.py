@@ -160,7 +160,10 @@ class Run:
                             + ", ".join(f"{k} = {now[k]!r}" for k in added))
         try:
             return checkpoint.load(self.parts, self.scene.space, directory)
-        except (OSError, ValueError, KeyError, IndexError, TypeError) as error:
+        except KeyError as error:
+            raise ParameterError(f"restart = {str(restart)!r}: its checkpoint has no state entry {error} "
+                                 "(written by an older version?)") from None
+        except (OSError, ValueError, IndexError, TypeError) as error:
             raise ParameterError(f"restart = {str(restart)!r}: unreadable checkpoint ({error})") from None
 
     def _resume(self, state: dict) -> None:
