@@ -56,6 +56,9 @@ CONTROLS = ("displacement", "dissipation")
 COLLAPSED = 1e-6    # a re-solve under the dissipation constraint that takes λ below this × its start
 #                     has found the unloaded state, not the path
 LOAD, DISSIPATION, EVENT = "load", "dissipation", "event"   # how a step is controlled (history's `control`)
+# stepper values added after checkpoints had been written, with the value that reproduces the code
+# before them: what a checkpoint that lacks one resumes with (docs/design.md §9)
+ADDED_STATE = {"failed_load": None}
 
 
 class StepHooks(Protocol):
@@ -350,9 +353,9 @@ class LoadStepper:
         self.path_direction: np.ndarray | None = None   # the path predictor: u's change over the last
         self.path_step = 0.0                            # dissipation step, its Δλ ...
         self.path_amount = 0.0                          # ... and its Δτ
-        self.failed_load: float | None = None   # the λ a load step failed to reach when it handed over
-        #                                         to the dissipation phase under way (None: the phase
-        #                                         began by the switch_fraction rule)
+        self.failed_load: float | None = None   # under dissipation control, the λ a load step failed
+        #                                         to reach when it handed over, while nothing has been cut
+        #                                         since (None: no such failure)
 
     # Stateful -----------------------------------------------------------------------------------
     def state(self) -> State:
@@ -370,7 +373,7 @@ class LoadStepper:
                              [self.path_step, self.path_amount]})
 
     def restore_state(self, state: State) -> None:
-        v = state.values
+        v = ADDED_STATE | state.values
         self.fraction, self.step, self.increment = float(v["fraction"]), int(v["step"]), float(v["increment"])
         self.mode, self.amount, self.first_amount = v["mode"], v["amount"], v["first_amount"]
         self.dissipated, self.peak_force = float(v["dissipated"]), float(v["peak_force"])
@@ -753,16 +756,18 @@ class LoadStepper:
         return head + f"the recovery reached load fraction {reached:.6g} ({done}), but {out.why}"
 
     def _hands_over(self, mode: str, switched: set[str]) -> bool:
-        """Whether a load attempt of this step gets `handover_iterations` and, failing, hands over to
-        dissipation control: once dissipation has begun, at most once a step; where dissipation control
-        has already failed at its smallest Δτ in this step, it does not hand back (that attempt would be
-        repeated as it was) but cuts back, or goes to the last resort at the smallest Δλ."""
+        """Whether a load attempt of this step is past the peak, where a failure would hand over to
+        dissipation control: once dissipation has begun, at most once a step. Such an attempt gets
+        `handover_iterations`; it hands over only where dissipation control has not already failed at
+        its smallest Δτ in this step (`_step`: that attempt would be repeated as it was), and otherwise
+        cuts back, or goes to the last resort at the smallest Δλ."""
         return (self.options.control == "dissipation" and mode == LOAD and LOAD not in switched
                 and self.last_dissipation > 0.0)
 
     def _switch(self, mode: str, why: str) -> None:
         """Dissipation control: the other mode after a failed attempt, at most once each way a step: a
-        load attempt where it `_hands_over`, a dissipation attempt at its smallest Δτ."""
+        load attempt where it `_hands_over` and dissipation control has not failed in the step, a
+        dissipation attempt at its smallest Δτ."""
         if mode == LOAD:
             self._to_dissipation(self.amount or self.last_dissipation, f"a load step failed: {why}")
         else:
@@ -785,7 +790,10 @@ class LoadStepper:
         so that the modes do not alternate; on the switch Δτ is the step's
         dissipation, or the Δτ the last dissipation phase left where that is smaller. Event control
         has no increment and follows reloading too: it keeps the load step for when it hands over, and
-        its mode."""
+        its mode. A converged load step or a cut clears the load a handover failed at: load control
+        has reached a load since, or the solid has changed."""
+        if step.mode == LOAD or step.out.changes > 0:
+            self.failed_load = None
         if step.mode == EVENT:
             return
         o, out = self.options, step.out
@@ -800,7 +808,6 @@ class LoadStepper:
             if o.control == "dissipation" and dissipation > 0 and share >= o.switch_fraction:
                 # back in dissipation control, Δτ resumes where the last dissipation phase left it
                 amount = dissipation if self.amount is None else min(dissipation, self.amount)
-                self.failed_load = None
                 self._to_dissipation(amount, f"the step dissipated {dissipation:.4g} J, {share:.2g} of "
                                              "its work")
             return
@@ -816,10 +823,11 @@ class LoadStepper:
 
     def _passed_failed_load(self) -> bool:
         """Whether λ has passed the load that load control failed to reach when it handed over to this
-        dissipation phase (or the phase began without a failure). Before, a step that dissipates little
-        is no sign that load control can go on: it would be asked for that load again (the elliptical
-        crack at the paper's mesh: load steps failing at the smallest Δλ, one a step, between dissipation
-        steps of 1e-7 J that each found 'elastic reloading', docs/design.md §8)."""
+        dissipation phase (or no such failure stands: the phase began by the switch_fraction rule, or
+        a cut has changed the solid since). Before, a step that dissipates little is no sign that load
+        control can go on: it would be asked for that load again (the elliptical crack at the paper's
+        mesh: load steps failing at the smallest Δλ, one a step, between dissipation steps of 1e-7 J
+        that each found 'elastic reloading', docs/design.md §8)."""
         return self.failed_load is None or self.problem.load_fraction() > self.failed_load
 
     def _separated(self, pair: tuple[float, float]) -> bool:

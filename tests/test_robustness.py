@@ -914,26 +914,33 @@ def test_a_checkpoint_older_than_a_parameter_resumes_and_one_newer_is_refused(sh
               "--out", str(Path(shared_tmp) / "restart_newer_out")])
 
 
-def test_a_checkpoint_without_a_state_entry_is_refused_naming_it(shared_tmp, comm):
-    """A checkpoint whose stepper state lacks an entry this version carries (`failed_load`, added
-    since) is refused with the entry named, not resumed with a guess."""
+def test_a_checkpoint_without_a_state_entry_resumes_only_if_it_is_registered(shared_tmp, comm):
+    """A checkpoint whose stepper state lacks an entry added since and registered with what its
+    absence stands for (`stepping.ADDED_STATE`: `failed_load`, None) resumes; one that lacks an
+    unregistered entry (`peak_force`) is refused with the entry named, not resumed with a guess."""
     from cases.sneddon_penny import main
+    from rockfrac_fx.stepping import ADDED_STATE
 
+    assert ADDED_STATE == {"failed_load": None}
     first = Path(shared_tmp) / "restart_source_entries"
     if not (first / "checkpoint" / "state.json").exists():
         assert main(["--cells", "2", "--steps", "2", "--checkpoint-every", "1", "--max-steps", "1",
                      "--out", str(first)]) == 0
     comm.barrier()
-    target = Path(shared_tmp) / "restart_without_entry"
+    targets = {entry: Path(shared_tmp) / f"restart_without_{entry}"
+               for entry in ("failed_load", "peak_force")}
     if comm.rank == 0:
-        shutil.copytree(first / "checkpoint", target / "checkpoint", dirs_exist_ok=True)
-        state = json.loads((first / "checkpoint" / "state.json").read_text())
-        del state["parts"]["stepper"]["failed_load"]
-        (target / "checkpoint" / "state.json").write_text(json.dumps(state))
+        for entry, target in targets.items():
+            shutil.copytree(first / "checkpoint", target / "checkpoint", dirs_exist_ok=True)
+            state = json.loads((first / "checkpoint" / "state.json").read_text())
+            del state["parts"]["stepper"][entry]
+            (target / "checkpoint" / "state.json").write_text(json.dumps(state))
     comm.barrier()
-    with pytest.raises(ParameterError, match=r"restart = .*no state entry 'failed_load'"):
-        main(["--cells", "2", "--steps", "2", "--restart", str(target),
-              "--out", str(Path(shared_tmp) / "restart_without_entry_out")])
+    assert main(["--cells", "2", "--steps", "2", "--restart", str(targets["failed_load"]),
+                 "--out", str(Path(shared_tmp) / "restart_without_failed_load_out")]) == 0
+    with pytest.raises(ParameterError, match=r"restart = .*no state entry 'peak_force'"):
+        main(["--cells", "2", "--steps", "2", "--restart", str(targets["peak_force"]),
+              "--out", str(Path(shared_tmp) / "restart_without_peak_force_out")])
 
 
 def test_a_parameter_newer_than_the_checkpoint_resumes_only_as_what_its_absence_stands_for():

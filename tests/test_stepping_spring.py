@@ -357,15 +357,25 @@ def test_dissipation_control_is_re_entered_at_the_last_phases_step():
 def test_load_control_resumes_only_past_the_load_that_handed_over():
     """A dissipation step that dissipates under reload_fraction of its work while λ grows returns to
     load control, unless the phase began with a load step that failed at a load λ has not passed yet:
-    that step would be asked for the same load again. λ 0.55 and 0.61 on either side of 0.6."""
+    that step would be asked for the same load again; a cut since (a step that changed cells) voids
+    that failure, as does a converged load step. λ 0.55 and 0.61 on either side of 0.6."""
     path = SofteningPath()
     stepper = LoadStepper(path, StepperOptions(control="dissipation", adapt=False))
-    quiet = _Step(_Outcome(True, dissipation=1e-6, result=result(True)), 0, False, "dissipation", 1)
-    for failed, lam, mode in ((0.6, 0.55, "dissipation"), (0.6, 0.61, "load"), (None, 0.55, "load")):
+
+    def quiet(changes: int = 0, mode: str = "dissipation") -> _Step:
+        out = _Outcome(True, dissipation=1e-6, result=result(True), changes=changes)
+        return _Step(out, 0, False, mode, 1)
+
+    for failed, lam, changes, mode in ((0.6, 0.55, 0, "dissipation"), (0.6, 0.61, 0, "load"),
+                                       (None, 0.55, 0, "load"), (0.6, 0.55, 1, "load")):
         stepper.mode, stepper.amount, stepper.first_amount = "dissipation", 0.1, 0.1
         stepper.failed_load, path.lam = failed, lam
-        stepper._adapt(quiet, 0.01, work=1.0)             # share 1e-6 <= reload_fraction 0.001
-        assert stepper.mode == mode, (failed, lam)
+        stepper._adapt(quiet(changes), 0.01, work=1.0)    # share 1e-6 <= reload_fraction 0.001
+        assert stepper.mode == mode, (failed, lam, changes)
+    assert stepper.failed_load is None
+    stepper.failed_load = 0.6
+    stepper._adapt(quiet(mode="load"), 0.01, work=1.0)
+    assert stepper.failed_load is None
 
 
 def test_the_progress_line_paces_a_run_by_its_load_up_to_its_peak_only():
@@ -399,6 +409,7 @@ class Brittle:
 
     k: float = 1.0
     lam: float = LIMIT
+    direct: bool = False               # every solve reports a redo with MUMPS
     broken: bool = False
     cut: bool = False
     amounts: list = field(default_factory=list)
@@ -430,7 +441,7 @@ class Brittle:
         return 0.5 * self.k * self.lam ** 2
 
     def _fixed(self, max_iterations=None, secant=False) -> SolveResult:
-        return result(not self.cut and (self.lam <= LIMIT or self.broken))
+        return replace(result(not self.cut and (self.lam <= LIMIT or self.broken)), direct_retry=self.direct)
 
     def _begin(self, amount: float, start) -> None:
         self.amounts.append(amount)
@@ -439,7 +450,7 @@ class Brittle:
     def _released(self, max_iterations=None, secant=False) -> SolveResult:
         a0, b0 = self.start
         self.set_load(2 * self.amounts[-1] / (a0 - b0 * self.k))
-        return result(True)
+        return replace(result(True), direct_retry=self.direct)
 
     def accept(self):
         return True, ""
@@ -476,14 +487,16 @@ def test_the_settle_of_a_forced_step_falls_back_to_the_prescribed_release():
     this secant solid (2 · 3/8 λ₁² / (λ₁ − λ₁/4)); under displacement control the step fails as before.
     Once-rounded values, to 1e-12."""
     options = dict(initial_step=0.1, min_step=0.1, max_step=0.1, max_forced_breaks=1)
-    brittle = Brittle()
-    report = LoadStepper(brittle, StepperOptions(control="dissipation", **options)).run(max_steps=1)
-    assert report.records, report.failure
-    record = report.records[0]
-    assert record.unstable and record.changes == 1 and record.control == "load"
-    assert brittle.amounts == pytest.approx([3 / 8 * 0.6 ** 2], rel=1e-12)
-    assert record.fraction == pytest.approx(0.6, rel=1e-12) and brittle.k == 0.25
-    assert "no equilibrium at the load after cutting 1 cells: released 0.135 J" in record.note
+    for direct in (False, True):       # every solve redone with MUMPS: one more note in each phase
+        brittle = Brittle(direct=direct)
+        report = LoadStepper(brittle, StepperOptions(control="dissipation", **options)).run(max_steps=1)
+        assert report.records, report.failure
+        record = report.records[0]
+        assert record.unstable and record.changes == 1 and record.control == "load"
+        assert brittle.amounts == pytest.approx([3 / 8 * 0.6 ** 2], rel=1e-12)
+        assert record.fraction == pytest.approx(0.6, rel=1e-12) and brittle.k == 0.25
+        assert "no equilibrium at the load after cutting 1 cells: released 0.135 J" in record.note
+        assert record.note.count("broke 1 critical cells explicitly") == 1, record.note
 
     brittle = Brittle()
     report = LoadStepper(brittle, StepperOptions(control="displacement", **options)).run(max_steps=1)
