@@ -718,8 +718,10 @@ class LoadStepper:
             if mode == LOAD and at_min:
                 self.tally.discard(began)
                 return self._recover_or_fail(size, out.why, saved, cutbacks, start)
-            if at_min:
-                # both controls failed at their smallest steps: the last resort of load control
+            if at_min or handover:
+                # both controls failed: dissipation control at its smallest Δτ, and load control at its
+                # smallest Δλ or past the peak (a handover would repeat the failed dissipation attempt):
+                # the last resort of load control
                 self.mode = LOAD
                 self.tally.discard(began)
                 return self._recover_or_fail(min(o.min_step, 1.0 - self.fraction), out.why, saved, cutbacks,
@@ -758,9 +760,9 @@ class LoadStepper:
     def _hands_over(self, mode: str, switched: set[str]) -> bool:
         """Whether a load attempt of this step is past the peak, where a failure would hand over to
         dissipation control: once dissipation has begun, at most once a step. Such an attempt gets
-        `handover_iterations`; it hands over only where dissipation control has not already failed at
-        its smallest Δτ in this step (`_step`: that attempt would be repeated as it was), and otherwise
-        cuts back, or goes to the last resort at the smallest Δλ."""
+        `handover_iterations`; failing, it hands over unless dissipation control has already failed at
+        its smallest Δτ in this step (`_step`: that attempt would be repeated as it was): then both
+        controls have failed, and the step goes to the last resort at the smallest Δλ."""
         return (self.options.control == "dissipation" and mode == LOAD and LOAD not in switched
                 and self.last_dissipation > 0.0)
 

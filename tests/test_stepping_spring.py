@@ -504,10 +504,12 @@ def test_the_settle_of_a_forced_step_falls_back_to_the_prescribed_release():
     assert brittle.amounts == [] and brittle.k == 1.0        # rolled back
 
 
-def test_a_dissipation_attempt_that_failed_at_its_floor_is_not_repeated_in_the_step():
-    """Dissipation control fails at its smallest Δτ, then load control at its smallest Δλ: the step goes
-    to the last resort (here the jump, which fails too) without handing back to the dissipation attempt
-    that already failed. The load attempt keeps the handover cap: it is past the peak."""
+@pytest.mark.parametrize("min_step", [0.1, 0.025])
+def test_a_dissipation_attempt_that_failed_at_its_floor_is_not_repeated_in_the_step(min_step):
+    """Dissipation control fails at its smallest Δτ, then a load attempt past the peak (with the
+    handover cap), at its smallest Δλ or above it: both controls have failed, and the step goes to the
+    last resort (here the jump, which fails too) at once, without handing back to the dissipation
+    attempt that already failed, nor cutting Δλ back."""
     path = SofteningPath(stuck=())
     asked, dissipation_solves = [], []
 
@@ -521,7 +523,7 @@ def test_a_dissipation_attempt_that_failed_at_its_floor_is_not_repeated_in_the_s
 
     path.solver = SimpleNamespace(solve=load_solve)
     path.path.solver = SimpleNamespace(solve=dissipation_solve, undetermined=False)
-    s = dissipating(path, min_step=0.1, initial_step=0.1, handover_iterations=7, min_dissipation=1.0,
+    s = dissipating(path, min_step=min_step, initial_step=0.1, handover_iterations=7, min_dissipation=1.0,
                     jump_iterations=9)
     s.last_dissipation = 0.125
     report = s.run(max_steps=1)
