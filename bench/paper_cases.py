@@ -95,7 +95,10 @@ def extrapolate(case: PaperCase, num: dict, grown: np.ndarray, peak: int, end_fo
     compression run ends at the paper's last load step (λ = 1) or, past its peak, at that fall of the
     reaction, whichever comes first: the earlier one is the estimate. Past a peak the reaction and λ
     rise and fall by saw-teeth many steps long, so their rates are those of the mean over the window's
-    second half against its first half's, and their distances are from the second half's mean."""
+    second half against its first half's, and their distances are from the second half's mean; and λ
+    paces nothing while that mean is still below λ at the peak: the teeth have not climbed since it,
+    and the window's rate is that of one reloading tooth (the elliptical crack at the paper's mesh,
+    docs/case_elliptical_crack.md)."""
     last = len(num["step"]) - 1
     window = min(RATE_WINDOW, last - peak if peak < last else last)
     if window < 1:
@@ -118,7 +121,7 @@ def extrapolate(case: PaperCase, num: dict, grown: np.ndarray, peak: int, end_fo
     elif past:
         if half >= 1:
             second, rate = _halves(num["lambda"], half)
-            if rate > 0:
+            if rate > 0 and second > num["lambda"][peak]:
                 candidates.append(((1.0 - second) / rate, "load-fraction growth (half-window means)", rate,
                                    "the paper's last load step (λ = 1)"))
     else:

@@ -127,8 +127,9 @@ def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
     section of 1 m²: 440 steps; with one section grown the reaction's fall to 1 % paces the run
     (below; each paced alone: the later of the two is the estimate); a load fraction that does not
     rise, or falls after the peak (the rate is taken after it), gives no extrapolation; past the peak
-    a compression run is paced by half-window means and ends at the earlier of λ = 1 and the
-    reaction's fall (below). Tolerance 1e-9 relative: sums of 60 terms, round-off only."""
+    a compression run is paced by half-window means, not while their λ is below the peak's, and ends
+    at the earlier of λ = 1 and the reaction's fall (below). Tolerance 1e-9 relative: sums of 60
+    terms, round-off only."""
     monkeypatch.syspath_prepend(str(REPO / "bench"))      # its sibling modules
     cases = _bench_module("paper_cases")
     k = np.arange(1, 62, dtype=float)
@@ -170,6 +171,10 @@ def test_paper_case_extrapolation_follows_the_runs_rate(monkeypatch):
                             end_force=0.01)
     assert ext["steps_to_end"] == pytest.approx(43.5, rel=1e-9)
     assert "fall of the reaction" in ext["basis"]
+    # the same climb 0.3 below the peak's λ (0.35 at step 1): the window is a reloading tooth whose
+    # mean (0.3275) has not come back to the peak's load, and λ paces nothing
+    below = {**climbing, "lambda": climbing["lambda"] - np.where(k == 1, 0.0, 0.3)}
+    assert cases.extrapolate(load, below, np.full_like(k, 0.3), 0) is None
 
 
 @pytest.mark.serial
